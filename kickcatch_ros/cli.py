@@ -1,0 +1,92 @@
+"""The ``kickcatch`` command line.
+
+    kickcatch run <exe> [--ros-args ...]     start a node as ros2run would
+    kickcatch equilibria --setup N [--json]  equilibria of F_pm(z) - m g
+    kickcatch demo                           the main job (see README)
+
+With ``--json`` a command's last stdout line is one JSON object.
+Heavy modules are imported inside each command so ``--help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _setup_name(value: str) -> str:
+    """'1' or 'setup1' -> 'setup1'."""
+    return f"setup{value}" if value.isdigit() else value
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from kickcatch_ros.launch import LaunchError, executable
+    from kickcatch_ros.rosenv import ensure_ros_env
+
+    env = ensure_ros_env(dict(os.environ))
+    try:
+        exe = executable(args.executable, env)
+    except LaunchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    os.execve(str(exe), [str(exe), *args.args], env)
+    return 1  # not reached
+
+
+def cmd_equilibria(args: argparse.Namespace) -> int:
+    from kickcatch_ros.magnetic.equilibria import format_table, report
+    from kickcatch_ros.settings import SettingsError
+
+    name = _setup_name(args.setup)
+    try:
+        eq = report(name)
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"Equilibria of F_pm(z) - m g, {name} (z = proof-mass centre height, "
+          "0 = resting on the undeformed piezo)")
+    print(format_table(eq))
+    if args.json:
+        print(json.dumps(eq.to_json(int(name.removeprefix("setup")))))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from kickcatch_ros.demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kickcatch", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a node executable of kickcatch_ros (like ros2 run)")
+    run.add_argument("executable")
+    run.add_argument("args", nargs=argparse.REMAINDER, help="passed on, e.g. --ros-args -p x:=1")
+    run.set_defaults(func=cmd_run)
+
+    eq = sub.add_parser("equilibria", help="stable and unstable equilibria of a magnet setup")
+    eq.add_argument("--setup", required=True, help="Table 2 setup: 1..4 or setupN")
+    eq.add_argument("--json", action="store_true", help="last line: one JSON object")
+    eq.set_defaults(func=cmd_equilibria)
+
+    demo = sub.add_parser("demo", help="the main job: plant and commander as separate processes")
+    demo.add_argument("--kick-voltage", type=float, default=None,
+                      help="piezo peak voltage U_p, V (default: params/demo.yaml)")
+    demo.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
+    demo.add_argument("--out", default="out/demo", help="directory for the summary JSON")
+    demo.add_argument("--json", action="store_true", help="last line: one JSON object")
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""The main job: the plant open loop, as separate processes over DDS (no rclpy here).
+
+Starts ``plant_simulator`` (lock-step by default) and ``open_loop_kick`` in
+their own processes on a ROS domain of this run, waits for the commander's
+summary, and prints where the kick landed the proof mass with the coils off.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from kickcatch_ros.launch import Graph, LaunchError, share_dir
+from kickcatch_ros.rosenv import isolated_env
+
+LANDING_TOLERANCE_M = 50e-6
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from kickcatch_ros.magnetic.equilibria import report
+
+    env = isolated_env()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary_file = out / "open_loop_kick.json"
+    summary_file.unlink(missing_ok=True)
+    params = share_dir(env) / "params"
+    setup = "setup1"
+    eq = report(setup)
+    mode = "realtime" if args.realtime else "lockstep"
+    plant_args = ["--ros-args", "--params-file", str(params / "magnetic_actuator.yaml"),
+                  "--params-file", str(params / "plant_simulator.yaml"),
+                  "-p", f"clock_mode:={mode}", "-p", f"setup:={setup}"]
+    cmd_args = ["--ros-args", "-p", f"coils:={len(eq.stable_m)}",
+                "-p", f"summary_file:={summary_file}"]
+    if args.kick_voltage is not None:
+        cmd_args += ["-p", f"kick_voltage_v:={float(args.kick_voltage)}"]
+    print(f"== demo: plant_simulator ({mode}, {setup}) and open_loop_kick as separate processes, "
+          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    t0 = time.monotonic()
+    with Graph(env) as graph:
+        graph.start("plant_simulator", "plant_simulator", plant_args)
+        commander = graph.start("open_loop_kick", "open_loop_kick", cmd_args)
+        try:
+            rc = graph.wait(commander, timeout=600)
+        except LaunchError as exc:
+            print(f"error: {exc}")
+            return 1
+    wall = time.monotonic() - t0
+    if rc != 0 or not summary_file.is_file():
+        print(f"error: open_loop_kick exited with {rc} and wrote no summary")
+        return 1
+    s = json.loads(summary_file.read_text())
+    final = s["final_position_m"]
+    nearest = min(eq.stable_m, key=lambda z: abs(z - final))
+    landed = abs(final - nearest) < LANDING_TOLERANCE_M and final > 0.5e-3
+    s.update({"setup": setup, "clock_mode": mode, "stable_equilibria_m": eq.stable_m,
+              "nearest_equilibrium_m": nearest, "landed_in_upper_well": bool(landed),
+              "wall_time_s": wall, "real_time_factor": s["t_end_s"] / wall})
+    rows = [("kick voltage U_p", f"{s['kick_voltage_v']:.1f} V"),
+            ("apex (measured)", f"{s['apex_m'] * 1e3:.3f} mm"),
+            ("final position (measured)", f"{final * 1e3:.4f} mm"),
+            ("final position (truth)", f"{s['final_truth_m'] * 1e3:.4f} mm"),
+            ("stable equilibria", ", ".join(f"{z * 1e3:.3f} mm" for z in eq.stable_m)),
+            ("landed in", f"{nearest * 1e3:.3f} mm well" if landed else "no upper well"),
+            ("settle time (±20 µm band)", f"{s['settle_time_s'] * 1e3:.1f} ms"),
+            ("max |coil current|", f"{s['max_abs_current_a'] * 1e3:.3f} mA (coils off)"),
+            ("samples exchanged", f"{s['samples']} over {s['t_end_s']:.3f} s plant time"),
+            ("wall time / real-time factor", f"{wall:.2f} s / {s['real_time_factor']:.2f}")]
+    print("\n== open-loop kick summary")
+    for k, v in rows:
+        print(f"  {k:<30} {v}")
+    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    print(f"  summary written to {out / 'summary.json'}")
+    if args.json:
+        print(json.dumps(s))
+    return 0 if landed else 1

@@ -1,0 +1,335 @@
+"""Hardware emulation of the magnetic actuator around the physics (no rclpy).
+
+:class:`MagneticPlant` is what the plant-simulator node wraps and what
+in-process experiments call directly: it validates and saturates commands,
+runs a command watchdog, adds seeded sensor noise, quantisation and latency,
+scatters the effective kick, steps the physics one sample at a time, and
+holds a safe state if the integrator fails. One call of :meth:`measure` and
+one of :meth:`advance` per sample; everything is deterministic for a seed.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from kickcatch_ros.magnetic import model
+from kickcatch_ros.magnetic.params import MagneticActuator
+from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
+from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
+from kickcatch_ros.settings import ParamSpec, validated
+
+PLANT_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("actuator", "str", "which rig this plant emulates", choices=("magnetic",),
+              default="magnetic"),
+    ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
+    ParamSpec("sample_rate_hz", "float", "Hz, sensor and command sample rate", 1000.0, 20000.0,
+              default=2000.0),
+    ParamSpec("clock_mode", "str", "realtime or lockstep", choices=("realtime", "lockstep"),
+              default="lockstep"),
+    ParamSpec("seed", "int", "seed of sensor noise and kick scatter", 0, 2**31 - 1, default=1),
+    ParamSpec("initial_state", "str", "rest or equilibriumN", default="rest"),
+    ParamSpec("cmd_timeout_s", "float", "s, command watchdog (plant time)", 1e-4, 10.0,
+              default=0.01),
+    ParamSpec("stale_command_s", "float", "s, oldest accepted command stamp (realtime)", 1e-4,
+              10.0, default=0.002),
+    ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command",
+              1e-3, 60.0, default=0.2),
+    ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
+              default=True),
+    ParamSpec("sensors.position_noise_m", "float", "m, 1-sigma position noise", 0.0, 1e-3,
+              default=2e-6),
+    ParamSpec("sensors.position_resolution_m", "float", "m, position quantisation (0 = none)",
+              0.0, 1e-3, default=5e-7),
+    ParamSpec("sensors.current_noise_a", "float", "A, 1-sigma current noise", 0.0, 1.0,
+              default=1e-5),
+    ParamSpec("sensors.current_resolution_a", "float", "A, current quantisation (0 = none)",
+              0.0, 1.0, default=1e-6),
+    ParamSpec("sensors.latency_samples", "int", "samples of measurement delay", 0, 1000,
+              default=0),
+    ParamSpec("kick.scatter_rel", "float", "1-sigma relative scatter of the effective kick",
+              0.0, 1.0, default=0.02),
+    ParamSpec("publish_ground_truth", "bool", "publish the ground-truth state", default=True),
+    ParamSpec("diagnostics_period_s", "float", "s, diagnostics period (plant time)", 1e-3,
+              100.0, default=0.1),
+)
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """Validated plant-simulator parameters (see params/plant_simulator.yaml)."""
+
+    values: Mapping[str, Any]
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+    @property
+    def dt_ns(self) -> int:
+        """Sample period in whole nanoseconds (message stamps are integer ns)."""
+        return round(1e9 / self.values["sample_rate_hz"])
+
+    @property
+    def dt(self) -> float:
+        """Sample period, s (exactly dt_ns, so stamps and plant time agree)."""
+        return self.dt_ns * 1e-9
+
+    @classmethod
+    def from_flat(cls, flat: Mapping[str, Any]) -> PlantSettings:
+        settings = cls(validated(flat, PLANT_SPECS))
+        init = settings["initial_state"]
+        if init != "rest" and not (init.startswith("equilibrium") and init[11:].isdigit()):
+            from kickcatch_ros.settings import SettingsError
+            raise SettingsError(f"parameter 'initial_state' is '{init}', expected rest or "
+                                "equilibriumN (N = index of a stable equilibrium)")
+        return settings
+
+
+@dataclass
+class CommandStats:
+    """Counters of everything the plant did with its commands."""
+
+    accepted: int = 0
+    rejected_nonfinite: int = 0
+    rejected_length: int = 0
+    rejected_stale: int = 0
+    saturated: int = 0
+    lost: int = 0
+    watchdog_trips: int = 0
+    kicks_accepted: int = 0
+    kicks_rejected: int = 0
+    kicks_saturated: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return self.rejected_nonfinite + self.rejected_length + self.rejected_stale
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the hardware's sensors report for one sample."""
+
+    t: float                # plant time of the sample, s
+    position: float         # proof-mass centre height, m
+    currents: np.ndarray    # (n,) solenoid currents, A
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at one sample (never needed by a controller)."""
+
+    t: float
+    x: np.ndarray           # (n + 4,) state of eq. (13)
+    u_coil: np.ndarray      # (n,) applied, saturated coil voltages, V
+    u_piezo: float          # applied piezo voltage, V
+    contact_force: float    # N, eq. (10)
+    energy: float           # J, model.energy
+
+
+@dataclass
+class Status:
+    """One diagnostic entry: level 0 OK, 1 WARN, 2 ERROR."""
+
+    name: str
+    level: int
+    message: str
+    values: dict[str, str] = field(default_factory=dict)
+
+
+class MagneticPlant:
+    """The emulated rig: physics plus sensors, actuator limits and safety."""
+
+    def __init__(self, act: MagneticActuator, forces: Any, settings: PlantSettings):
+        self.act = act
+        self.settings = settings
+        self.params = model.ModelParams(act, forces)
+        self.dt = settings.dt
+        self.stepper = MagneticStepper(self.params, self.dt)
+        self.stats = CommandStats()
+        self._stable = None
+        self.reset_to(settings["initial_state"])
+
+    # ----------------------------------------------------------------- reset
+    def stable_equilibria(self) -> list[float]:
+        """Stable levitation heights of this setup, m (ascending)."""
+        if self._stable is None:
+            from kickcatch_ros.magnetic.equilibria import find_equilibria
+            self._stable = list(find_equilibria(self.act, self.params.forces).stable_m)
+        return self._stable
+
+    def reset_to(self, target: str) -> float:
+        """Reset to ``rest`` or ``equilibriumN``; clear commands, kick and fault.
+
+        Returns the new proof-mass height, m. Raises ValueError for an unknown
+        target or equilibrium index. Counters and the noise sequence go on.
+        """
+        if target == "rest":
+            x = model.rest_state(self.params)
+        elif target.startswith("equilibrium") and target[11:].isdigit():
+            idx, stable = int(target[11:]), self.stable_equilibria()
+            if idx >= len(stable):
+                raise ValueError(f"equilibrium index {idx} out of range: {self.act.setup} has "
+                                 f"{len(stable)} stable equilibria")
+            x = model.equilibrium_state(stable[idx], self.params)
+        else:
+            raise ValueError(f"unknown reset target '{target}'")
+        self.x = x
+        self.k = 0 if not hasattr(self, "k") else self.k
+        self.t = self.k * self.dt
+        self.u_cmd = np.zeros(self.act.n_coils)
+        self.u_applied = np.zeros(self.act.n_coils)
+        self.last_cmd_t = -math.inf
+        self.watchdog_active = False
+        self.kick: KickWaveform | SampledWaveform | None = None
+        self.fault: str | None = None
+        self._delay: deque[Measurement] = deque(maxlen=self.settings["sensors.latency_samples"] + 1)
+        if not hasattr(self, "rng"):
+            self.rng = np.random.default_rng(self.settings["seed"])
+        return float(self.x[0])
+
+    # -------------------------------------------------------------- commands
+    def command_coils(self, voltage: Any, age_s: float = 0.0) -> str | None:
+        """Take a coil-voltage command; return None if accepted, else the reason.
+
+        ``voltage`` (V) must have one finite entry per coil; ``age_s`` is how
+        old its stamp is (s, plant clock). Out-of-range values are saturated
+        at +-max_voltage and counted, not rejected.
+        """
+        u = np.asarray(voltage, dtype=float).ravel()
+        if u.shape != (self.act.n_coils,):
+            self.stats.rejected_length += 1
+            return f"expected {self.act.n_coils} voltages, got {u.size}"
+        if not np.all(np.isfinite(u)):
+            self.stats.rejected_nonfinite += 1
+            return "non-finite voltage"
+        if not math.isfinite(age_s) or age_s > self.settings["stale_command_s"]:
+            self.stats.rejected_stale += 1
+            return f"stale command ({age_s * 1e3:.3f} ms old)"
+        lim = self.act.coil_u_max
+        if np.any(np.abs(u) > lim):
+            self.stats.saturated += 1
+        self.u_cmd = np.clip(u, -lim, lim)
+        self.last_cmd_t = self.t
+        self.stats.accepted += 1
+        return None
+
+    def note_lost_command(self) -> None:
+        """A lock-step handshake timed out: the held command stays, the loss counts."""
+        self.stats.lost += 1
+
+    def command_kick(self, kick: KickWaveform | SampledWaveform | None = None, *,
+                     peak_voltage: float | None = None, samples: Any = None,
+                     sample_period: float | None = None, start_time: float | None = None
+                     ) -> str | None:
+        """Schedule a piezo kick; return None if accepted, else the reason.
+
+        Give either ``peak_voltage`` (eq. 14 with the configured tau1, tau2) or
+        ``samples`` (V) with ``sample_period`` (s). ``start_time`` (plant time,
+        s) defaults to the start of the next sample. Voltages are saturated to
+        [0, U_max]; the effective kick is scaled by the seeded scatter.
+        """
+        start = self.t if start_time is None or start_time < self.t else float(start_time)
+        scale = 1.0 + self.settings["kick.scatter_rel"] * self.rng.standard_normal()
+        u_max = self.act.piezo_U_max
+        try:
+            if kick is None and peak_voltage is not None:
+                kick = KickWaveform(float(peak_voltage), self.act.tau1, self.act.tau2, start)
+            elif kick is None and samples is not None:
+                kick = SampledWaveform(tuple(np.ravel(samples)), float(sample_period), start)
+            if kick is None:
+                raise ValueError("no waveform given")
+            if isinstance(kick, KickWaveform):
+                sat = not 0.0 <= kick.U_p <= u_max
+                kick = KickWaveform(min(max(kick.U_p, 0.0), u_max) * max(scale, 0.0),
+                                    kick.tau1, kick.tau2, kick.t_start)
+            else:
+                arr = kick.array
+                sat = bool(np.any((arr < 0.0) | (arr > u_max)))
+                kick = SampledWaveform(tuple(np.clip(arr, 0.0, u_max) * max(scale, 0.0)),
+                                       kick.dt, kick.t_start)
+        except (TypeError, ValueError) as exc:
+            self.stats.kicks_rejected += 1
+            return f"invalid kick: {exc}"
+        self.stats.kicks_saturated += int(sat)
+        self.stats.kicks_accepted += 1
+        self.kick = kick
+        return None
+
+    # ---------------------------------------------------------------- sensors
+    def measure(self) -> Measurement:
+        """The sensor readings of this sample (noise, quantisation, latency)."""
+        s = self.settings
+        n = self.act.n_coils
+        pos = self.x[0] + s["sensors.position_noise_m"] * self.rng.standard_normal()
+        cur = self.x[2:2 + n] + s["sensors.current_noise_a"] * self.rng.standard_normal(n)
+        self._delay.append(Measurement(self.t, float(_quantise(pos, s["sensors.position_resolution_m"])),
+                                       _quantise(cur, s["sensors.current_resolution_a"])))
+        old = self._delay[0]
+        return Measurement(self.t, old.position, old.currents)
+
+    def truth(self) -> Truth:
+        """Ground truth of this sample."""
+        a, x = self.act, self.x
+        i_d = self.params.i_d
+        f_c = model.contact_force(x[0] - x[i_d], x[1] - x[i_d + 1], a.k_c, a.F_star, a.r_d)
+        u_p = 0.0 if self.kick is None else float(self.kick.voltage(self.t))
+        return Truth(self.t, x.copy(), self.u_applied.copy(), u_p, float(f_c),
+                     float(model.energy(x, self.params)))
+
+    # ---------------------------------------------------------------- physics
+    def advance(self) -> None:
+        """Step the physics over one sample with the held command (watchdog applied)."""
+        expired = self.t - self.last_cmd_t > self.settings["cmd_timeout_s"] + 1e-12
+        if expired and math.isfinite(self.last_cmd_t) and not self.watchdog_active:
+            self.stats.watchdog_trips += 1
+        self.watchdog_active = expired and math.isfinite(self.last_cmd_t)
+        self.u_applied = np.zeros_like(self.u_cmd) if (expired or self.fault) else self.u_cmd
+        if self.fault is None:
+            kick = None if self.kick is None or self.kick.end_time <= self.t else self.kick
+            try:
+                x = self.stepper.step(self.t, self.x, self.u_applied, kick)
+                if not np.all(np.isfinite(x)):
+                    raise StepperError("non-finite state")
+                self.x = x
+            except (StepperError, FloatingPointError, ValueError, ArithmeticError) as exc:
+                self._hold_safe(f"integrator failure at t = {self.t:.6f} s: {exc}")
+        self.k += 1
+        self.t = self.k * self.dt
+
+    def _hold_safe(self, reason: str) -> None:
+        """Freeze at the last finite state, at rest, with every actuator off."""
+        self.fault = reason
+        self.kick = None
+        self.u_applied = np.zeros_like(self.u_cmd)
+        self.x = self.x.copy()
+        self.x[1] = 0.0
+        self.x[2:2 + self.act.n_coils] = 0.0
+        self.x[self.params.i_d + 1] = 0.0
+
+    # ------------------------------------------------------------ diagnostics
+    def status(self) -> list[Status]:
+        """Diagnostic entries: commands/watchdog and integrator."""
+        st = self.stats
+        counts = {k: str(v) for k, v in vars(st).items()}
+        if self.watchdog_active:
+            cmd = Status("commands", 2, f"watchdog: no valid coil command for "
+                         f"{self.t - self.last_cmd_t:.4f} s, coils at 0 V", counts)
+        elif not math.isfinite(self.last_cmd_t):
+            cmd = Status("commands", 1, "waiting for the first coil command, coils at 0 V", counts)
+        elif st.rejected or st.lost or st.saturated or st.kicks_rejected or st.kicks_saturated:
+            cmd = Status("commands", 1, f"{st.rejected} rejected, {st.lost} lost, "
+                         f"{st.saturated} saturated commands", counts)
+        else:
+            cmd = Status("commands", 0, "ok", counts)
+        integ = (Status("integrator", 2, f"holding a safe state: {self.fault}")
+                 if self.fault else Status("integrator", 0, "ok"))
+        integ.values = {"t": f"{self.t:.6f}", "z": f"{self.x[0]:.6e}"}
+        return [cmd, integ]
+
+
+def _quantise(value, step: float):
+    """Round ``value`` to multiples of ``step`` (no-op for step 0)."""
+    return np.round(np.asarray(value) / step) * step if step > 0 else np.asarray(value)

@@ -1,0 +1,421 @@
+"""Real-time plant stepper: advances the actuator model by one control sample.
+
+Design (measured on this 2-core machine, setup 1, dt = 0.5 ms; costs are per
+sample, in-process, p50):
+
+* Coil currents: exact zero-order hold. Over each substep the back-EMF
+  f_em(z) z_dot is held at its substep-start value, so L di/dt = w - R i with
+  w constant has the closed form i(tau) = R^-1 w + V exp(Lambda tau) V^-1
+  (i_0 - R^-1 w), with -L^-1 R = V Lambda V^-1 (real, negative eigenvalues:
+  L is SPD, R diagonal positive). The mechanics sees this exact i(tau).
+* Mechanics [z, z_dot, d, d_dot]: RODAS4 (Hairer & Wanner, order 4(3),
+  L-stable, stiffly accurate Rosenbrock method with the analytic Jacobian)
+  with per-substep error control. Substeps adapt by themselves: one or two in
+  flight, a few tens through a kick or an impact, a handful at rest on the
+  piezo (the static solution is smooth, L-stability damps the 8 us contact
+  mode). Kick onset/end and sampled-waveform edges are substep boundaries;
+  the kick voltage is evaluated at every stage time.
+* Compiled with numba (``cache=True``), so the first step in a fresh
+  checkout pays a one-off compile of a few seconds.
+
+Alternatives measured before choosing (same machine, same model):
+
+* the same RODAS4 kernel interpreted by CPython (numba's ``py_func``):
+  ~1.1 ms in flight, ~10-50 ms per kick sample: 100x too slow;
+* CasADi, one Function per sample of N fixed implicit-midpoint/Radau-IIA
+  steps with unrolled Newton on bspline forces (``casadi_splines``): call
+  overhead alone ~15 us; N = 1 (flight) ~40 us, N = 50 (contact) ~1.2 ms
+  interpreted (SX), ~0.3 ms code-generated with gcc -O2 and loaded with
+  ``casadi.external``; no error control, so a fixed N either wastes work in
+  flight or under-resolves an impact;
+* scipy ``solve_ivp(Radau)`` per sample at rtol 1e-6: 2-20 ms.
+
+Figures for the chosen kernel are printed by ``bench/bench_magnetic_stepper.py``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from scipy.interpolate import CubicSpline
+
+from kickcatch_ros.magnetic.model import ModelParams
+from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
+
+
+class StepperError(RuntimeError):
+    """The stepper could not advance (non-finite input or divergence); state unchanged."""
+
+
+_STATUS = {1: "non-finite state", 2: "substep below the minimum", 3: "too many substeps",
+           4: "proof mass left the force-table range"}
+
+# RODAS4 in Hairer's implementation form: (I/(gamma h) - J) k_i =
+# f(t + c_i h, y + sum a_ij k_j) + sum C_ij k_j / h + h d_i f_t;
+# y_new = y + sum b_i k_i, error estimate k_6 (stiffly accurate).
+_GAMMA = 0.25
+_C = np.array([0.0, 0.386, 0.21, 0.63, 1.0, 1.0])
+_D = np.array([0.25, -0.1043, 0.1035, -0.3620000000000023e-01, 0.0, 0.0])
+_A = np.zeros((6, 6))
+_A[1, 0] = 0.1544e1
+_A[2, :2] = (0.9466785280815826, 0.2557011698983284)
+_A[3, :3] = (0.3314825187068521e1, 0.2896124015972201e1, 0.9986419139977817)
+_A[4, :4] = (0.1221224509226641e1, 0.6019134481288629e1, 0.1253708332932087e2,
+             -0.6878860361058950)
+_A[5, :5] = (*_A[4, :4], 1.0)
+_CC = np.zeros((6, 6))
+_CC[1, 0] = -0.56688e1
+_CC[2, :2] = (-0.2430093356833875e1, -0.2063599157091915)
+_CC[3, :3] = (-0.1073529058151375, -0.9594562251023355e1, -0.2047028614809616e2)
+_CC[4, :4] = (0.7496443313967647e1, -0.1024680431464352e2, -0.3399990352819905e2,
+              0.1170890893206160e2)
+_CC[5, :5] = (0.8083246795921522e1, -0.7981132988064893e1, -0.3152159432874371e2,
+              0.1631930543123136e2, -0.6058818238834054e1)
+
+# indices into the constants vector
+_M, _G, _CF, _MP, _KA, _CA, _GAIN, _KC, _FS, _RD, _CAP, _Z0, _IHZ, _EMF, _ZLO, _ZHI = range(16)
+# waveform modes
+_W_NONE, _W_KICK, _W_ZOH, _W_LIN = 0, 1, 2, 3
+
+
+# ------------------------------------------------------------------ kernel
+@njit(cache=True)
+def _spline(coef, z, z0, ihz):
+    """Value and slope of a uniform-grid piecewise cubic (coef: (N-1, 4))."""
+    k = int((z - z0) * ihz)
+    k = min(max(k, 0), coef.shape[0] - 1)
+    dz = z - (z0 + k / ihz)
+    c = coef[k]
+    return c[0] + dz * (c[1] + dz * (c[2] + dz * c[3])), c[1] + dz * (2.0 * c[2] + 3.0 * dz * c[3])
+
+
+@njit(cache=True)
+def _ra(s, kc, fs):
+    """Activation R_a (eq. 12) and its slope."""
+    if s >= 0.0:
+        return 0.0, 0.0
+    if s > -2.0 * fs / kc:
+        q = kc * kc / (4.0 * fs)
+        return q * s * s, 2.0 * q * s
+    return -kc * s - fs, -kc
+
+
+@njit(cache=True)
+def _piezo_u(t, mode, wp, ws):
+    """Piezo voltage (V) and its rate (V/s) at t; wp = [amp, tau1, tau2, t0, t_end, dt_w]."""
+    if mode == _W_NONE or t < wp[3] or t >= wp[4]:
+        return 0.0, 0.0
+    tau = t - wp[3]
+    if mode == _W_KICK:
+        e1, e2 = math.exp(-tau / wp[1]), math.exp(-tau / wp[2])
+        return wp[0] * (e2 - e1), wp[0] * (e1 / wp[1] - e2 / wp[2])
+    k = min(int(tau / wp[5]), ws.shape[0] - 1)
+    if mode == _W_ZOH:
+        return ws[k], 0.0
+    k = min(k, ws.shape[0] - 2)
+    slope = (ws[k + 1] - ws[k]) / wp[5]
+    return ws[k] + slope * (tau - k * wp[5]), slope
+
+
+@njit(cache=True)
+def _next_break(t, mode, wp):
+    """First waveform discontinuity strictly after t (s), or +inf."""
+    if mode == _W_NONE or t >= wp[4]:
+        return np.inf
+    if t < wp[3]:
+        return wp[3]
+    if mode == _W_KICK:
+        return wp[4]
+    k = math.floor((t - wp[3]) / wp[5]) + 1.0
+    tb = wp[3] + k * wp[5]
+    if tb <= t * (1.0 + 1e-15) + 1e-18:
+        tb += wp[5]
+    return min(tb, wp[4])
+
+
+@njit(cache=True)
+def _currents(tau, iss, cv, V, lam, out, dout):
+    """Exact ZOH current i(tau) and di/dtau (A, A/s), n coils."""
+    n = lam.shape[0]
+    for r in range(n):
+        out[r] = iss[r]
+        dout[r] = 0.0
+    for q in range(n):
+        e = math.exp(lam[q] * tau) * cv[q]
+        for r in range(n):
+            out[r] += V[r, q] * e
+            dout[r] += V[r, q] * lam[q] * e
+
+
+@njit(cache=True)
+def _mech(y, cur, ua, cp, fpm, fem, f, J, with_jac):
+    """Mechanical rhs f (4,) and, if with_jac, its Jacobian J (4, 4) at y = [z, zd, d, dd]."""
+    z, zd, d, dd = y[0], y[1], y[2], y[3]
+    m, kc, fs, rd = cp[_M], cp[_KC], cp[_FS], cp[_RD]
+    fp, dfp = _spline(fpm, z, cp[_Z0], cp[_IHZ])
+    fe, dfe = 0.0, 0.0
+    for k in range(cur.shape[0]):
+        v, dv = _spline(fem[k], z, cp[_Z0], cp[_IHZ])
+        fe += cur[k] * v
+        dfe += cur[k] * dv
+    rab, drab = _ra(z - d, kc, fs)
+    tb = math.tanh(rd * (zd - dd))
+    fb = 0.5 * rab * (1.0 - tb)
+    rac, drac = _ra(cp[_CAP] - z, kc, fs)
+    tc = math.tanh(-rd * zd)
+    fc = 0.5 * rac * (1.0 - tc)
+    f[0] = zd
+    f[1] = (fp + fe + fb - fc - cp[_CF] * zd) / m - cp[_G]
+    f[2] = dd
+    f[3] = (-cp[_CA] * dd - cp[_KA] * d - fb + cp[_GAIN] * ua) / cp[_MP] - cp[_G]
+    if with_jac:
+        kb = 0.5 * drab * (1.0 - tb)             # dF_c/ds
+        cb = -0.5 * rab * rd * (1.0 - tb * tb)   # dF_c/ds_dot
+        kcap = 0.5 * drac * (1.0 - tc)
+        ccap = -0.5 * rac * rd * (1.0 - tc * tc)
+        J[:, :] = 0.0
+        J[0, 1] = 1.0
+        J[1, 0] = (dfp + dfe + kb + kcap) / m
+        J[1, 1] = (cb + ccap - cp[_CF]) / m
+        J[1, 2] = -kb / m
+        J[1, 3] = -cb / m
+        J[2, 3] = 1.0
+        J[3, 0] = -kb / cp[_MP]
+        J[3, 1] = -cb / cp[_MP]
+        J[3, 2] = (kb - cp[_KA]) / cp[_MP]
+        J[3, 3] = (cb - cp[_CA]) / cp[_MP]
+
+
+@njit(cache=True)
+def _lu(a, piv):
+    n = a.shape[0]
+    for k in range(n):
+        p = k
+        for r in range(k + 1, n):
+            if abs(a[r, k]) > abs(a[p, k]):
+                p = r
+        piv[k] = p
+        if p != k:
+            for c in range(n):
+                a[k, c], a[p, c] = a[p, c], a[k, c]
+        if a[k, k] == 0.0:
+            return False
+        for r in range(k + 1, n):
+            a[r, k] /= a[k, k]
+            for c in range(k + 1, n):
+                a[r, c] -= a[r, k] * a[k, c]
+    return True
+
+
+@njit(cache=True)
+def _solve(a, piv, b):
+    n = a.shape[0]
+    for k in range(n):  # P b first: _lu swapped whole rows, multipliers included
+        p = piv[k]
+        if p != k:
+            b[k], b[p] = b[p], b[k]
+    for k in range(n):
+        for r in range(k + 1, n):
+            b[r] -= a[r, k] * b[k]
+    for k in range(n - 1, -1, -1):
+        for c in range(k + 1, n):
+            b[k] -= a[k, c] * b[c]
+        b[k] /= a[k, k]
+
+
+@njit(cache=True)
+def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
+            atol, rtol, h0, h_min, max_steps, out):
+    """Advance x (n + 4,) from t0 by dt into out. Returns (status, accepted, rejected)."""
+    n = lam.shape[0]
+    y = np.empty(4)
+    y[0], y[1], y[2], y[3] = x[0], x[1], x[2 + n], x[3 + n]
+    i0 = x[2:2 + n].copy()
+    w, iss, cv = np.empty(n), np.empty(n), np.empty(n)
+    cur, dcur = np.empty(n), np.empty(n)
+    f, ft, yn, ys, dy = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    J, Mx = np.empty((4, 4)), np.empty((4, 4))
+    piv = np.empty(4, np.int64)
+    K = np.empty((6, 4))
+    t, t_end, h_ctrl = t0, t0 + dt, h0
+    acc, rej = 0, 0
+    while t_end - t > 1e-12 * dt:
+        if acc + rej >= max_steps:
+            return 3, acc, rej
+        if y[0] < cp[_ZLO] or y[0] > cp[_ZHI]:
+            return 4, acc, rej
+        # the 1e-13 s guard keeps rounding just below an edge from making a tiny step
+        h = min(h_ctrl, t_end - t, _next_break(t + 1e-13, mode, wp) - t)
+        # held back-EMF and the exact current response over this substep
+        for r in range(n):
+            emf = 0.0
+            if cp[_EMF] != 0.0:
+                emf = _spline(fem[r], y[0], cp[_Z0], cp[_IHZ])[0] * y[1]
+            w[r] = u[r] - emf
+        for r in range(n):
+            iss[r] = 0.0
+            for q in range(n):
+                iss[r] += Rinv[r, q] * w[q]
+        for q in range(n):
+            cv[q] = 0.0
+            for r in range(n):
+                cv[q] += Vinv[q, r] * (i0[r] - iss[r])
+        _currents(0.0, iss, cv, V, lam, cur, dcur)
+        ua, dua = _piezo_u(t, mode, wp, ws)
+        _mech(y, cur, ua, cp, fpm, fem, f, J, True)
+        fe_t = 0.0
+        for k in range(n):
+            fe_t += dcur[k] * _spline(fem[k], y[0], cp[_Z0], cp[_IHZ])[0]
+        ft[0], ft[1], ft[2], ft[3] = 0.0, fe_t / cp[_M], 0.0, cp[_GAIN] * dua / cp[_MP]
+        for r in range(4):
+            for c in range(4):
+                Mx[r, c] = -J[r, c]
+            Mx[r, r] += 1.0 / (_GAMMA * h)
+        if not _lu(Mx, piv):
+            return 1, acc, rej
+        for st in range(6):
+            if st == 0:
+                for r in range(4):
+                    K[0, r] = f[r] + h * _D[0] * ft[r]
+            else:
+                for r in range(4):
+                    ys[r] = y[r]
+                    for q in range(st):
+                        ys[r] += _A[st, q] * K[q, r]
+                _currents(_C[st] * h, iss, cv, V, lam, cur, dcur)
+                ua = _piezo_u(t + _C[st] * h, mode, wp, ws)[0]
+                _mech(ys, cur, ua, cp, fpm, fem, f, J, False)
+                for r in range(4):
+                    acc_r = f[r] + h * _D[st] * ft[r]
+                    for q in range(st):
+                        acc_r += _CC[st, q] * K[q, r] / h
+                    K[st, r] = acc_r
+            _solve(Mx, piv, K[st])
+        err = 0.0
+        for r in range(4):
+            dy[r] = K[5, r]
+            for q in range(5):
+                dy[r] += _A[5, q] * K[q, r]
+            yn[r] = y[r] + dy[r]
+            sc = atol[r] + rtol * max(abs(y[r]), abs(yn[r]))
+            err += (K[5, r] / sc) ** 2
+        err = math.sqrt(err / 4.0)
+        if err <= 1.0:
+            t += h
+            for r in range(4):
+                y[r] = yn[r]
+            _currents(h, iss, cv, V, lam, cur, dcur)
+            for r in range(n):
+                i0[r] = cur[r]
+            acc += 1
+            fac = min(6.0, 0.9 * err ** -0.25) if err > 0.0 else 6.0
+            # a step trimmed to an edge must not shrink the controller's step
+            h_ctrl = h * fac if fac < 1.0 else max(h_ctrl, h * fac)
+        else:
+            h_ctrl = h * (max(0.2, 0.9 * err ** -0.25) if math.isfinite(err) else 0.1)
+            rej += 1
+            if h_ctrl < h_min:
+                return 2, acc, rej
+    out[0], out[1], out[2 + n], out[3 + n] = y[0], y[1], y[2], y[3]
+    for r in range(n):
+        out[2 + r] = i0[r]
+    for r in range(out.shape[0]):
+        if not math.isfinite(out[r]):
+            return 1, acc, rej
+    return 0, acc, rej
+
+
+# ----------------------------------------------------------------- wrapper
+def spline_coefficients(z_grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Local cubic coefficients (N-1, 4), ascending powers of (z - z_k), of a
+    not-a-knot cubic spline through ``values`` on the uniform ``z_grid``."""
+    c = CubicSpline(z_grid, values).c  # (4, N-1), descending powers
+    return np.ascontiguousarray(c[::-1].T)
+
+
+class MagneticStepper:
+    """Advance the actuator state by one control sample of ``dt`` seconds.
+
+    ``params``: :class:`~kickcatch_ros.magnetic.model.ModelParams`; ``dt`` in
+    [1e-4, 2e-3] s (default 0.5 ms = 2 kHz). ``rtol``/``atol`` bound the
+    per-substep local error of the mechanics (atol for [z, z_dot, d, d_dot] in
+    m, m/s, m, m/s). :meth:`step` is a pure function of its arguments.
+    """
+
+    def __init__(self, params: ModelParams, dt: float = 5e-4, rtol: float = 1e-7,
+                 atol=(1e-12, 1e-8, 1e-12, 1e-8), h_min: float = 1e-11,
+                 max_substeps: int = 20000) -> None:
+        if not 1e-5 <= dt <= 1e-2:
+            raise ValueError(f"dt = {dt} s is outside [1e-5, 1e-2] s")
+        self.params, self.dt = params, float(dt)
+        a, fo = params.act, params.forces
+        zg = np.asarray(fo.z_grid, dtype=float)
+        hz = (zg[-1] - zg[0]) / (len(zg) - 1)
+        if not np.allclose(np.diff(zg), hz, rtol=1e-6, atol=0.0):
+            raise ValueError("the stepper needs force tables on a uniform z grid")
+        self._fpm = spline_coefficients(zg, np.asarray(fo.F_pm_table, dtype=float).sum(axis=0))
+        self._fem = np.ascontiguousarray(np.stack(
+            [spline_coefficients(zg, row) for row in np.atleast_2d(fo.f_em_table)]))
+        self._cp = np.array([a.pm_mass, a.g, a.c_f, a.M, a.k_A, a.c_A, params.gain, a.k_c,
+                             a.F_star, a.r_d, a.tube_cap, zg[0], 1.0 / hz, float(a.back_emf),
+                             zg[0], zg[-1]])
+        lam, V = np.linalg.eig(params.A_i)
+        if np.max(np.abs(lam.imag)) > 0 or np.max(lam.real) >= 0:
+            raise ValueError("-L^-1 R must have real negative eigenvalues")
+        self._lam, self._V = lam.real.copy(), np.ascontiguousarray(V.real)
+        self._Vinv = np.ascontiguousarray(np.linalg.inv(self._V))
+        self._Rinv = np.ascontiguousarray(np.linalg.inv(params.R))
+        self._atol = np.asarray(atol, dtype=float)
+        self._rtol, self._h_min, self._max = float(rtol), float(h_min), int(max_substeps)
+        self._none = (np.zeros(6), np.zeros(1))
+        self.last_substeps = (0, 0)
+
+    def _waveform(self, t0: float, waveform):
+        """(mode, params, samples) of the kernel's piezo waveform for [t0, t0 + dt]."""
+        if waveform is None or t0 >= getattr(waveform, "end_time", np.inf):
+            return _W_NONE, *self._none
+        if isinstance(waveform, KickWaveform):
+            wp = np.array([waveform.amplitude, waveform.tau1, waveform.tau2, waveform.t_start,
+                           waveform.end_time, 1.0])
+            return _W_KICK, wp, self._none[1]
+        if isinstance(waveform, SampledWaveform):
+            if not waveform.samples:
+                return _W_NONE, *self._none
+            wp = np.array([0.0, 0.0, 0.0, waveform.t_start, waveform.end_time, waveform.dt])
+            return _W_ZOH, wp, waveform.array
+        # any object with voltage(t): piecewise-linear through <= 10 us knots
+        k = max(2, int(math.ceil(self.dt / 1e-5)))
+        tk = t0 + self.dt * np.arange(k + 1) / k
+        vk = np.asarray(waveform.voltage(tk), dtype=float)
+        if not np.all(np.isfinite(vk)):
+            raise StepperError("piezo waveform returned non-finite voltages")
+        wp = np.array([0.0, 0.0, 0.0, t0, t0 + self.dt, self.dt / k])
+        return _W_LIN, wp, vk
+
+    def step(self, t0: float, x, u_coil, waveform=None) -> np.ndarray:
+        """State (n + 4,) at t0 + dt from state ``x`` at ``t0`` (s).
+
+        ``u_coil`` (n,) coil volts held over the sample; ``waveform`` None or
+        an object with ``voltage(t)`` (piezo volts), evaluated inside the
+        sample. Raises :class:`StepperError` instead of returning non-finite
+        values or when the integration diverges.
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u_coil, dtype=float)
+        nx = self.params.nx
+        if x.shape != (nx,) or u.shape != (self.params.n,):
+            raise StepperError(f"expected x of shape ({nx},) and u_coil ({self.params.n},), "
+                               f"got {x.shape} and {u.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and math.isfinite(t0)):
+            raise StepperError("non-finite state, input or time given to the stepper")
+        mode, wp, ws = self._waveform(t0, waveform)
+        out = np.empty(nx)
+        status, acc, rej = _sample(float(t0), self.dt, x, u, self._cp, self._fpm, self._fem,
+                                   self._V, self._Vinv, self._lam, self._Rinv, mode, wp, ws,
+                                   self._atol, self._rtol, self.dt, self._h_min, self._max, out)
+        self.last_substeps = (acc, rej)
+        if status:
+            raise StepperError(f"stepper failed at t = {t0:.6f} s: {_STATUS[status]} "
+                               f"after {acc} substeps ({rej} rejected)")
+        return out

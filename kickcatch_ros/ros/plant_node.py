@@ -1,0 +1,273 @@
+"""The plant-simulator node: the hardware's stand-in on the ROS graph.
+
+Thin layer over :class:`kickcatch_ros.magnetic.plant.MagneticPlant`: it
+turns messages into core calls and core results into messages. The topic
+contract is in msg_schemas/README.md. Two clock modes:
+
+- ``realtime``: a wall-clock timer at the sample rate; stamps are ROS time.
+- ``lockstep``: the plant is the only /clock publisher. For sample k it
+  publishes the sensors and /clock at t_k, waits until the coil command
+  stamped t_k arrives (or the handshake times out: a lost command), then
+  steps the physics to t_{k+1}. Same seed, same messages.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
+                                      PiezoKickCommand, ProofMassPosition)
+from kickcatch_interfaces.srv import ResetPlant
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from kickcatch_ros.magnetic.forces import load_forces
+from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
+from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
+from kickcatch_ros.ros import params as rosparams
+from kickcatch_ros.settings import SettingsError
+
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
+TOPICS = {
+    "position": "magnetic/position",
+    "currents": "magnetic/currents",
+    "truth": "magnetic/ground_truth",
+    "coil_cmd": "magnetic/cmd/coil_voltage",
+    "kick_cmd": "magnetic/cmd/piezo_kick",
+    "reset": "magnetic/reset",
+}
+
+
+def to_msg_time(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def from_msg_time(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+class PlantSimulator(Node):
+    """ROS wrapper of the magnetic plant; see the module docstring."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("plant_simulator", **node_kwargs)
+        defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
+        flat = rosparams.declare(self, PLANT_SPECS, defaults, read_only=True)
+        flat |= rosparams.declare(self, ACTUATOR_SPECS, defaults)
+        for name in flat["magnetic.setups.names"]:
+            flat |= rosparams.declare(self, setup_specs(name), defaults)
+        self.settings = PlantSettings.from_flat(flat)
+        act = from_flat(flat, self.settings["setup"])
+        self.plant = MagneticPlant(act, load_forces(act), self.settings)
+        self.dt_ns = self.settings.dt_ns
+        self.lockstep = self.settings["clock_mode"] == "lockstep"
+        self._t0_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
+        self._cmd_for_k: int | None = None      # sample index the last accepted command answers
+        self._next_diag = 0.0
+        self._overruns = 0
+        self._wall0 = time.monotonic()
+
+        self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
+        self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
+        self.pub_truth = (self.create_publisher(MagneticState, TOPICS["truth"], QOS)
+                          if self.settings["publish_ground_truth"] else None)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", QOS) if self.lockstep else None
+        self.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], self.on_coil_cmd, QOS)
+        self.create_subscription(PiezoKickCommand, TOPICS["kick_cmd"], self.on_kick_cmd, QOS)
+        self.create_service(ResetPlant, TOPICS["reset"], self.on_reset)
+        if not self.lockstep:
+            self.create_timer(self.dt_ns * 1e-9, self.on_timer)
+        self.get_logger().info(
+            f"{act.setup}: {act.n_coils} coils, {1e9 / self.dt_ns:.0f} Hz, "
+            f"{self.settings['clock_mode']}, seed {self.settings['seed']}")
+
+    # ------------------------------------------------------------------ time
+    def stamp_ns(self) -> int:
+        """Stamp of the current sample: plant time in lockstep, ROS time otherwise."""
+        return self._t0_ns + self.plant.k * self.dt_ns
+
+    def now_ns(self) -> int:
+        return self.stamp_ns() if self.lockstep else self.get_clock().now().nanoseconds
+
+    # ------------------------------------------------------------- commands
+    def on_coil_cmd(self, msg: CoilVoltageCommand) -> None:
+        stamp = from_msg_time(msg.header.stamp)
+        if self.lockstep:
+            age = 0.0 if stamp == self.stamp_ns() else math.inf
+            if stamp > self.stamp_ns():
+                age = -math.inf  # from the future: not a command for this sample
+        else:
+            age = (self.now_ns() - stamp) * 1e-9
+        reason = (self.plant.command_coils(msg.voltage, age) if age != -math.inf
+                  else self._reject_future())
+        if reason is None:
+            self._cmd_for_k = self.plant.k
+        else:
+            self.get_logger().warn(f"coil command rejected: {reason}", throttle_duration_sec=1.0)
+
+    def _reject_future(self) -> str:
+        self.plant.stats.rejected_stale += 1
+        return "stamped in the future of the plant clock"
+
+    def on_kick_cmd(self, msg: PiezoKickCommand) -> None:
+        start_ns = from_msg_time(msg.start_time)
+        start = None if start_ns == 0 else (start_ns - self._t0_ns) * 1e-9
+        if msg.shape == PiezoKickCommand.SHAPE_DOUBLE_EXPONENTIAL:
+            from kickcatch_ros.magnetic.piezo import KickWaveform
+            try:
+                kick = KickWaveform(msg.peak_voltage, msg.tau1, msg.tau2,
+                                    self.plant.t if start is None else start)
+            except ValueError as exc:
+                self.plant.stats.kicks_rejected += 1
+                self.get_logger().error(f"piezo kick rejected: {exc}")
+                return
+            reason = self.plant.command_kick(kick, start_time=start)
+        elif msg.shape == PiezoKickCommand.SHAPE_SAMPLES:
+            reason = self.plant.command_kick(samples=list(msg.samples),
+                                             sample_period=msg.sample_period, start_time=start)
+        else:
+            self.plant.stats.kicks_rejected += 1
+            reason = f"unknown shape {msg.shape}"
+        if reason is not None:
+            self.get_logger().error(f"piezo kick rejected: {reason}")
+        else:
+            self.get_logger().info(f"piezo kick at t = {self.plant.kick.t_start:.6f} s")
+
+    def on_reset(self, req: ResetPlant.Request, res: ResetPlant.Response) -> ResetPlant.Response:
+        target = "rest" if req.mode == ResetPlant.Request.REST else f"equilibrium{req.equilibrium_index}"
+        try:
+            res.position = self.plant.reset_to(target)
+            res.success, res.message = True, f"reset to {target}"
+        except ValueError as exc:
+            res.success, res.message = False, str(exc)
+        self.get_logger().info(res.message)
+        return res
+
+    # -------------------------------------------------------------- samples
+    def publish_sample(self) -> None:
+        """Publish this sample's sensors (and truth, clock, diagnostics)."""
+        meas, truth = self.plant.measure(), self.plant.truth()
+        if not (math.isfinite(meas.position) and np.all(np.isfinite(meas.currents))
+                and np.all(np.isfinite(truth.x))):
+            self.plant._hold_safe("non-finite measurement")
+            return
+        stamp = to_msg_time(self.stamp_ns())
+        pos = ProofMassPosition(position=meas.position)
+        cur = CoilCurrents(current=meas.currents.tolist())
+        pos.header.stamp = cur.header.stamp = stamp
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_pos.publish(pos)
+        self.pub_cur.publish(cur)
+        if self.pub_truth is not None:
+            self.pub_truth.publish(self.truth_msg(truth, stamp))
+        if self.plant.t >= self._next_diag - 1e-12:
+            self._next_diag = self.plant.t + self.settings["diagnostics_period_s"]
+            self.publish_diagnostics(stamp)
+
+    def truth_msg(self, truth, stamp: Time) -> MagneticState:
+        i_d = self.plant.params.i_d
+        n = self.plant.act.n_coils
+        msg = MagneticState(position=float(truth.x[0]), velocity=float(truth.x[1]),
+                            current=truth.x[2:2 + n].tolist(),
+                            piezo_deflection=float(truth.x[i_d]),
+                            piezo_velocity=float(truth.x[i_d + 1]),
+                            coil_voltage=truth.u_coil.tolist(), piezo_voltage=truth.u_piezo,
+                            contact_force=truth.contact_force, energy=truth.energy)
+        msg.header.stamp = stamp
+        return msg
+
+    def publish_diagnostics(self, stamp: Time) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = stamp
+        for st in self.plant.status():
+            arr.status.append(DiagnosticStatus(
+                level=bytes([st.level]), name=f"plant_simulator: {st.name}", message=st.message,
+                hardware_id=f"magnetic/{self.plant.act.setup}",
+                values=[KeyValue(key=k, value=v) for k, v in st.values.items()]))
+        timing = {"mode": self.settings["clock_mode"], "overruns": str(self._overruns),
+                  "real_time_factor": f"{self.plant.t / max(time.monotonic() - self._wall0, 1e-9):.3f}"}
+        arr.status.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="plant_simulator: timing", message="ok",
+            hardware_id=f"magnetic/{self.plant.act.setup}",
+            values=[KeyValue(key=k, value=v) for k, v in timing.items()]))
+        self.pub_diag.publish(arr)
+        for st in self.plant.status():
+            if st.level == 2:
+                self.get_logger().error(st.message, throttle_duration_sec=1.0)
+
+    # ---------------------------------------------------------------- loops
+    def on_timer(self) -> None:
+        """Real-time mode: one sample per timer tick."""
+        late_ns = self.get_clock().now().nanoseconds - (self.stamp_ns() + self.dt_ns)
+        if late_ns > self.dt_ns:
+            self._overruns += 1
+        self.publish_sample()
+        self.plant.advance()
+
+    def run_lockstep(self, executor) -> None:
+        """Lock-step mode: publish, wait for the command of this sample, step."""
+        timeout = self.settings["lockstep.handshake_timeout_s"]
+        first = self.settings["lockstep.wait_for_first_command"]
+        while rclpy.ok(context=self.context):
+            k = self.plant.k
+            self.publish_sample()
+            deadline = time.monotonic() + timeout
+            while self._cmd_for_k != k and rclpy.ok(context=self.context):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    if first and self._cmd_for_k is None:
+                        # nobody has answered yet: offer sample 0 again (late joiners)
+                        self.publish_sample_again()
+                        deadline = time.monotonic() + timeout
+                        continue
+                    self.plant.note_lost_command()
+                    self.get_logger().warn(f"lost command for t = {self.plant.t:.6f} s",
+                                           throttle_duration_sec=1.0)
+                    break
+                executor.spin_once(timeout_sec=remaining)
+            self.plant.advance()
+
+    def publish_sample_again(self) -> None:
+        """Republish the current sample's sensors without drawing new noise."""
+        stamp = to_msg_time(self.stamp_ns())
+        meas = self.plant._delay[0]
+        pos = ProofMassPosition(position=meas.position)
+        cur = CoilCurrents(current=meas.currents.tolist())
+        pos.header.stamp = cur.header.stamp = stamp
+        self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_pos.publish(pos)
+        self.pub_cur.publish(cur)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantSimulator()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        if node.lockstep:
+            node.run_lockstep(executor)
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SettingsError as exc:
+        print(f"plant_simulator: parameter error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
