@@ -29,8 +29,10 @@ def run_demo(args: argparse.Namespace) -> int:
     setup = "setup1"
     eq = report(setup)
     mode = "realtime" if args.realtime else "lockstep"
-    plant_args = ["--ros-args", "--params-file", str(params / "magnetic_actuator.yaml"),
-                  "--params-file", str(params / "plant_simulator.yaml"),
+    # node file first: rclpy applies parameter sections in order of first appearance and
+    # -p values join the '/**' section of the shared file, so -p overrides both files
+    plant_args = ["--ros-args", "--params-file", str(params / "plant_simulator.yaml"),
+                  "--params-file", str(params / "magnetic_actuator.yaml"),
                   "-p", f"clock_mode:={mode}", "-p", f"setup:={setup}"]
     cmd_args = ["--ros-args", "-p", f"coils:={len(eq.stable_m)}",
                 "-p", f"summary_file:={summary_file}"]

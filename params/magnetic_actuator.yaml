@@ -53,7 +53,7 @@
         z_max_m: 15.0e-3                     # force table range (covers the tube cap)
         z_step_m: 2.0e-5                     # table spacing, splines interpolate between
         rbf_centres: 60                      # eta of eq. (37)
-        rbf_width_m: 4.0e-4                  # beta of eq. (37)
+        rbf_width_m: 6.0e-4                  # beta of eq. (37); 0.6 mm fits 10x better than 0.4 mm, cond ~1e5
       # Table 2: remanences (T) and ring-magnet centre heights (m). Setup 3's fourth ring is
       # printed as "B_r,pm,3" twice in the paper; it is read as B_r,pm,4.
       # Solenoid centres: Table 3 gives 2.2 mm and 4.7 mm for Setup 1 (and Setup 2, same resting

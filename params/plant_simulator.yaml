@@ -14,7 +14,7 @@ plant_simulator:
     seed: 1                           # sensor noise and kick scatter
     initial_state: rest               # rest (on the piezo) | equilibrium0, equilibrium1, ...
     cmd_timeout_s: 0.01               # watchdog: no valid coil command for this long (plant time) -> 0 V
-    stale_command_s: 0.002            # a command stamped older than this (realtime) is rejected
+    stale_command_s: 0.005            # a command stamped older than this (realtime) is rejected
     lockstep:
       handshake_timeout_s: 0.2        # wall time to wait for the command of a sample, then it is lost
       wait_for_first_command: true    # hold t = 0 until the first command arrives (PX4 SITL style)

@@ -104,3 +104,14 @@ def test_format_table(model):
 def test_report_uses_cache(cache_dir, monkeypatch, model):
     monkeypatch.setenv("KICKCATCH_CACHE_DIR", str(cache_dir))
     assert em.report("setup1") == model["setup1"][2]
+
+
+def test_rbf_model_keeps_equilibria(model):
+    # The eq. (37) fit (YAML: 60 centres, beta = 0.4 mm) moves no rest point by more than 0.5 um.
+    from scipy.optimize import brentq
+
+    act, forces, eq = model["setup1"]
+    rbf, weight = forces.rbf(), act.pm_mass * act.g
+    for z in eq.stable_m + eq.unstable_m:
+        z_rbf = brentq(lambda x: rbf.F_pm(x) - weight, z - 0.1 * MM, z + 0.1 * MM)
+        assert abs(z_rbf - z) < 0.5e-6

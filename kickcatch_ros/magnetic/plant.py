@@ -35,7 +35,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("cmd_timeout_s", "float", "s, command watchdog (plant time)", 1e-4, 10.0,
               default=0.01),
     ParamSpec("stale_command_s", "float", "s, oldest accepted command stamp (realtime)", 1e-4,
-              10.0, default=0.002),
+              10.0, default=0.005),
     ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command",
               1e-3, 60.0, default=0.2),
     ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
@@ -187,7 +187,10 @@ class MagneticPlant:
         self.fault: str | None = None
         self._delay: deque[Measurement] = deque(maxlen=self.settings["sensors.latency_samples"] + 1)
         if not hasattr(self, "rng"):
-            self.rng = np.random.default_rng(self.settings["seed"])
+            # Two streams, so the noise of a sample never depends on when a kick arrived.
+            seed = self.settings["seed"]
+            self.rng = np.random.default_rng([seed, 0])        # sensor noise
+            self.kick_rng = np.random.default_rng([seed, 1])   # kick scatter
         return float(self.x[0])
 
     # -------------------------------------------------------------- commands
@@ -232,7 +235,7 @@ class MagneticPlant:
         [0, U_max]; the effective kick is scaled by the seeded scatter.
         """
         start = self.t if start_time is None or start_time < self.t else float(start_time)
-        scale = 1.0 + self.settings["kick.scatter_rel"] * self.rng.standard_normal()
+        scale = 1.0 + self.settings["kick.scatter_rel"] * self.kick_rng.standard_normal()
         u_max = self.act.piezo_U_max
         try:
             if kick is None and peak_voltage is not None:

@@ -49,7 +49,8 @@ class StepperError(RuntimeError):
 
 
 _STATUS = {1: "non-finite state", 2: "substep below the minimum", 3: "too many substeps",
-           4: "proof mass left the force-table range"}
+           4: "proof mass left the force-table range",
+           5: "non-finite state, input or time given to the stepper"}
 
 # RODAS4 in Hairer's implementation form: (I/(gamma h) - J) k_i =
 # f(t + c_i h, y + sum a_ij k_j) + sum C_ij k_j / h + h d_i f_t;
@@ -74,23 +75,27 @@ _CC[5, :5] = (0.8083246795921522e1, -0.7981132988064893e1, -0.3152159432874371e2
               0.1631930543123136e2, -0.6058818238834054e1)
 
 # indices into the constants vector
-_M, _G, _CF, _MP, _KA, _CA, _GAIN, _KC, _FS, _RD, _CAP, _Z0, _IHZ, _EMF, _ZLO, _ZHI = range(16)
+_M, _G, _CF, _MP, _KA, _CA, _GAIN, _KC, _FS, _RD, _CAP, _Z0, _IHZ, _EMF, _ZLO, _ZHI, _WP = range(17)
+_NCP = 17
+# header of the packed data vector after the constants, then arrays from _HEAD on
+_HN, _HNINT, _HDT, _HRTOL, _HHMIN, _HMAX, _HRGAP, _HATOL, _HEAD = 17, 18, 19, 20, 21, 22, 23, 24, 28
 # waveform modes
 _W_NONE, _W_KICK, _W_ZOH, _W_LIN = 0, 1, 2, 3
 
 
 # ------------------------------------------------------------------ kernel
-@njit(cache=True)
-def _spline(coef, z, z0, ihz):
-    """Value and slope of a uniform-grid piecewise cubic (coef: (N-1, 4))."""
+@njit(cache=True, error_model="numpy", inline="always")
+def _spline(coef, row, z, z0, ihz):
+    """Value and slope at z of row ``row`` of uniform-grid piecewise cubics
+    (coef: (rows, N-1, 4), ascending powers of z - z_k)."""
     k = int((z - z0) * ihz)
-    k = min(max(k, 0), coef.shape[0] - 1)
+    k = min(max(k, 0), coef.shape[1] - 1)
     dz = z - (z0 + k / ihz)
-    c = coef[k]
-    return c[0] + dz * (c[1] + dz * (c[2] + dz * c[3])), c[1] + dz * (2.0 * c[2] + 3.0 * dz * c[3])
+    c0, c1, c2, c3 = coef[row, k, 0], coef[row, k, 1], coef[row, k, 2], coef[row, k, 3]
+    return c0 + dz * (c1 + dz * (c2 + dz * c3)), c1 + dz * (2.0 * c2 + 3.0 * dz * c3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _ra(s, kc, fs):
     """Activation R_a (eq. 12) and its slope."""
     if s >= 0.0:
@@ -101,7 +106,7 @@ def _ra(s, kc, fs):
     return -kc * s - fs, -kc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _piezo_u(t, mode, wp, ws):
     """Piezo voltage (V) and its rate (V/s) at t; wp = [amp, tau1, tau2, t0, t_end, dt_w]."""
     if mode == _W_NONE or t < wp[3] or t >= wp[4]:
@@ -118,7 +123,7 @@ def _piezo_u(t, mode, wp, ws):
     return ws[k] + slope * (tau - k * wp[5]), slope
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _next_break(t, mode, wp):
     """First waveform discontinuity strictly after t (s), or +inf."""
     if mode == _W_NONE or t >= wp[4]:
@@ -134,7 +139,7 @@ def _next_break(t, mode, wp):
     return min(tb, wp[4])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _currents(tau, iss, cv, V, lam, out, dout):
     """Exact ZOH current i(tau) and di/dtau (A, A/s), n coils."""
     n = lam.shape[0]
@@ -148,15 +153,15 @@ def _currents(tau, iss, cv, V, lam, out, dout):
             dout[r] += V[r, q] * lam[q] * e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _mech(y, cur, ua, cp, fpm, fem, f, J, with_jac):
     """Mechanical rhs f (4,) and, if with_jac, its Jacobian J (4, 4) at y = [z, zd, d, dd]."""
     z, zd, d, dd = y[0], y[1], y[2], y[3]
     m, kc, fs, rd = cp[_M], cp[_KC], cp[_FS], cp[_RD]
-    fp, dfp = _spline(fpm, z, cp[_Z0], cp[_IHZ])
+    fp, dfp = _spline(fpm, 0, z, cp[_Z0], cp[_IHZ])
     fe, dfe = 0.0, 0.0
     for k in range(cur.shape[0]):
-        v, dv = _spline(fem[k], z, cp[_Z0], cp[_IHZ])
+        v, dv = _spline(fem, k, z, cp[_Z0], cp[_IHZ])
         fe += cur[k] * v
         dfe += cur[k] * dv
     rab, drab = _ra(z - d, kc, fs)
@@ -187,46 +192,75 @@ def _mech(y, cur, ua, cp, fpm, fem, f, J, with_jac):
         J[3, 3] = (cb - cp[_CA]) / cp[_MP]
 
 
-@njit(cache=True)
-def _lu(a, piv):
-    n = a.shape[0]
-    for k in range(n):
-        p = k
-        for r in range(k + 1, n):
-            if abs(a[r, k]) > abs(a[p, k]):
-                p = r
-        piv[k] = p
-        if p != k:
-            for c in range(n):
-                a[k, c], a[p, c] = a[p, c], a[k, c]
-        if a[k, k] == 0.0:
-            return False
-        for r in range(k + 1, n):
-            a[r, k] /= a[k, k]
-            for c in range(k + 1, n):
-                a[r, c] -= a[r, k] * a[k, c]
+@njit(cache=True, error_model="numpy", inline="always")
+def _factor(J, al, F):
+    """Factor I al - J for the mechanical Jacobian, whose rows 0 and 2 are
+    always [0, 1, 0, 0] and [0, 0, 0, 1]: eliminating k_1 = al k_0 - r_0 and
+    k_3 = al k_2 - r_2 leaves a 2 x 2 system in (k_0, k_2); F (9,) keeps its
+    inverse and the coefficients :func:`_solve` needs. False if singular."""
+    a, b, c, d = J[1, 0], J[1, 1], J[1, 2], J[1, 3]
+    e, f, g, hh = J[3, 0], J[3, 1], J[3, 2], J[3, 3]
+    p00, p01 = al * (al - b) - a, -c - d * al
+    p10, p11 = -e - f * al, al * (al - hh) - g
+    det = p00 * p11 - p01 * p10
+    if det == 0.0 or not math.isfinite(det):
+        return False
+    F[0], F[1], F[2], F[3] = p11 / det, -p01 / det, -p10 / det, p00 / det
+    F[4], F[5], F[6], F[7], F[8] = al, al - b, d, f, al - hh
     return True
 
 
-@njit(cache=True)
-def _solve(a, piv, b):
-    n = a.shape[0]
-    for k in range(n):  # P b first: _lu swapped whole rows, multipliers included
-        p = piv[k]
-        if p != k:
-            b[k], b[p] = b[p], b[k]
-    for k in range(n):
-        for r in range(k + 1, n):
-            b[r] -= a[r, k] * b[k]
-    for k in range(n - 1, -1, -1):
-        for c in range(k + 1, n):
-            b[k] -= a[k, c] * b[c]
-        b[k] /= a[k, k]
+@njit(cache=True, error_model="numpy", inline="always")
+def _solve(F, r):
+    """Overwrite r (4,) with (I al - J)^-1 r, using F from :func:`_factor`."""
+    s0 = r[1] + F[5] * r[0] - F[6] * r[2]
+    s1 = r[3] - F[7] * r[0] + F[8] * r[2]
+    k0 = F[0] * s0 + F[1] * s1
+    k2 = F[2] * s0 + F[3] * s1
+    r[1] = F[4] * k0 - r[0]
+    r[3] = F[4] * k2 - r[2]
+    r[0], r[2] = k0, k2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _entry(t0, x, u, wave, ws, data):
+    """Unpack the packed constants (see MagneticStepper._pack) and advance one sample.
+
+    Returns (status, accepted substeps, rejected substeps, x_next). Few
+    arguments on purpose: numba's dispatch costs ~0.5 us per argument.
+    """
+    n, nint = int(data[_HN]), int(data[_HNINT])
+    out = np.empty(4 + n)
+    if not math.isfinite(t0):
+        return 5, 0, 0, out
+    for r in range(x.shape[0]):
+        if not math.isfinite(x[r]):
+            return 5, 0, 0, out
+    for r in range(u.shape[0]):
+        if not math.isfinite(u[r]):
+            return 5, 0, 0, out
+    o = _HEAD
+    lam = data[o:o + n]
+    o += n
+    V = data[o:o + n * n].reshape((n, n))
+    o += n * n
+    Vinv = data[o:o + n * n].reshape((n, n))
+    o += n * n
+    Rinv = data[o:o + n * n].reshape((n, n))
+    o += n * n
+    fpm = data[o:o + 4 * nint].reshape((1, nint, 4))
+    o += 4 * nint
+    fem = data[o:o + 4 * n * nint].reshape((n, nint, 4))
+    dt = data[_HDT]
+    st, acc, rej = _sample(t0, dt, x, u, data[:_NCP], fpm, fem, V, Vinv, lam, Rinv,
+                           int(wave[0]), wave[1:], ws, data[_HATOL:_HATOL + 4], data[_HRTOL],
+                           data[_HRGAP], dt, data[_HHMIN], int(data[_HMAX]), out)
+    return st, acc, rej, out
+
+
+@njit(cache=True, error_model="numpy")
 def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
-            atol, rtol, h0, h_min, max_steps, out):
+            atol, rtol, r_gap, h0, h_min, max_steps, out):
     """Advance x (n + 4,) from t0 by dt into out. Returns (status, accepted, rejected)."""
     n = lam.shape[0]
     y = np.empty(4)
@@ -235,8 +269,7 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
     w, iss, cv = np.empty(n), np.empty(n), np.empty(n)
     cur, dcur = np.empty(n), np.empty(n)
     f, ft, yn, ys, dy = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
-    J, Mx = np.empty((4, 4)), np.empty((4, 4))
-    piv = np.empty(4, np.int64)
+    J, Fm = np.empty((4, 4)), np.empty(9)
     K = np.empty((6, 4))
     t, t_end, h_ctrl = t0, t0 + dt, h0
     acc, rej = 0, 0
@@ -251,7 +284,7 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
         for r in range(n):
             emf = 0.0
             if cp[_EMF] != 0.0:
-                emf = _spline(fem[r], y[0], cp[_Z0], cp[_IHZ])[0] * y[1]
+                emf = _spline(fem, r, y[0], cp[_Z0], cp[_IHZ])[0] * y[1]
             w[r] = u[r] - emf
         for r in range(n):
             iss[r] = 0.0
@@ -266,13 +299,9 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
         _mech(y, cur, ua, cp, fpm, fem, f, J, True)
         fe_t = 0.0
         for k in range(n):
-            fe_t += dcur[k] * _spline(fem[k], y[0], cp[_Z0], cp[_IHZ])[0]
+            fe_t += dcur[k] * _spline(fem, k, y[0], cp[_Z0], cp[_IHZ])[0]
         ft[0], ft[1], ft[2], ft[3] = 0.0, fe_t / cp[_M], 0.0, cp[_GAIN] * dua / cp[_MP]
-        for r in range(4):
-            for c in range(4):
-                Mx[r, c] = -J[r, c]
-            Mx[r, r] += 1.0 / (_GAMMA * h)
-        if not _lu(Mx, piv):
+        if not _factor(J, 1.0 / (_GAMMA * h), Fm):
             return 1, acc, rej
         for st in range(6):
             if st == 0:
@@ -291,14 +320,23 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
                     for q in range(st):
                         acc_r += _CC[st, q] * K[q, r] / h
                     K[st, r] = acc_r
-            _solve(Mx, piv, K[st])
-        err = 0.0
+            _solve(Fm, K[st])
         for r in range(4):
             dy[r] = K[5, r]
             for q in range(5):
                 dy[r] += _A[5, q] * K[q, r]
             yn[r] = y[r] + dy[r]
+        # While the mass flies, the free piezo only matters through a later
+        # contact, so its error may grow with the gap (r_gap * gap in m, times
+        # its natural frequency in m/s); in contact the full tolerance holds.
+        gap = max(0.0, min(y[0] - y[2], yn[0] - yn[2]))
+        err = 0.0
+        for r in range(4):
             sc = atol[r] + rtol * max(abs(y[r]), abs(yn[r]))
+            if r == 2:
+                sc += r_gap * gap
+            elif r == 3:
+                sc += r_gap * gap * cp[_WP]
             err += (K[5, r] / sc) ** 2
         err = math.sqrt(err / 4.0)
         if err <= 1.0:
@@ -338,84 +376,91 @@ class MagneticStepper:
     """Advance the actuator state by one control sample of ``dt`` seconds.
 
     ``params``: :class:`~kickcatch_ros.magnetic.model.ModelParams`; ``dt`` in
-    [1e-4, 2e-3] s (default 0.5 ms = 2 kHz). ``rtol``/``atol`` bound the
-    per-substep local error of the mechanics (atol for [z, z_dot, d, d_dot] in
-    m, m/s, m, m/s). :meth:`step` is a pure function of its arguments.
+    [1e-4, 2e-3] s (default 0.5 ms = 2 kHz; 1e-5..1e-2 accepted). ``rtol`` and
+    ``atol`` (for [z, z_dot, d, d_dot] in m, m/s, m, m/s) bound the local
+    error per substep of the mechanics. :meth:`step` is a pure function of
+    its arguments (no step-size memory between samples), hence deterministic.
     """
 
-    def __init__(self, params: ModelParams, dt: float = 5e-4, rtol: float = 1e-7,
-                 atol=(1e-12, 1e-8, 1e-12, 1e-8), h_min: float = 1e-11,
+    def __init__(self, params: ModelParams, dt: float = 5e-4, rtol: float = 1e-6,
+                 atol=(1e-11, 1e-7, 1e-11, 1e-7), r_gap: float = 1e-3, h_min: float = 1e-11,
                  max_substeps: int = 20000) -> None:
         if not 1e-5 <= dt <= 1e-2:
             raise ValueError(f"dt = {dt} s is outside [1e-5, 1e-2] s")
         self.params, self.dt = params, float(dt)
+        self._data = self._pack(params, self.dt, rtol, atol, r_gap, h_min, max_substeps)
+        self._no_wave = (np.zeros(7), np.zeros(2))
+        self._wave_key, self._wave_val = None, self._no_wave
+        self.last_substeps = (0, 0)
+
+    @staticmethod
+    def _pack(params, dt, rtol, atol, r_gap, h_min, max_substeps) -> np.ndarray:
+        """All constants of the kernel in one float vector (layout: _H* indices)."""
         a, fo = params.act, params.forces
         zg = np.asarray(fo.z_grid, dtype=float)
         hz = (zg[-1] - zg[0]) / (len(zg) - 1)
         if not np.allclose(np.diff(zg), hz, rtol=1e-6, atol=0.0):
             raise ValueError("the stepper needs force tables on a uniform z grid")
-        self._fpm = spline_coefficients(zg, np.asarray(fo.F_pm_table, dtype=float).sum(axis=0))
-        self._fem = np.ascontiguousarray(np.stack(
-            [spline_coefficients(zg, row) for row in np.atleast_2d(fo.f_em_table)]))
-        self._cp = np.array([a.pm_mass, a.g, a.c_f, a.M, a.k_A, a.c_A, params.gain, a.k_c,
-                             a.F_star, a.r_d, a.tube_cap, zg[0], 1.0 / hz, float(a.back_emf),
-                             zg[0], zg[-1]])
+        fpm = spline_coefficients(zg, np.asarray(fo.F_pm_table, dtype=float).sum(axis=0))
+        fem = np.stack([spline_coefficients(zg, row)
+                        for row in np.atleast_2d(np.asarray(fo.f_em_table, dtype=float))])
         lam, V = np.linalg.eig(params.A_i)
         if np.max(np.abs(lam.imag)) > 0 or np.max(lam.real) >= 0:
             raise ValueError("-L^-1 R must have real negative eigenvalues")
-        self._lam, self._V = lam.real.copy(), np.ascontiguousarray(V.real)
-        self._Vinv = np.ascontiguousarray(np.linalg.inv(self._V))
-        self._Rinv = np.ascontiguousarray(np.linalg.inv(params.R))
-        self._atol = np.asarray(atol, dtype=float)
-        self._rtol, self._h_min, self._max = float(rtol), float(h_min), int(max_substeps)
-        self._none = (np.zeros(6), np.zeros(1))
-        self.last_substeps = (0, 0)
+        V = V.real
+        head = np.zeros(_HEAD)
+        head[:_NCP] = (a.pm_mass, a.g, a.c_f, a.M, a.k_A, a.c_A, params.gain, a.k_c, a.F_star,
+                       a.r_d, a.tube_cap, zg[0], 1.0 / hz, float(a.back_emf), zg[0], zg[-1],
+                       math.sqrt(a.k_A / a.M))
+        head[_HN], head[_HNINT], head[_HDT] = params.n, len(zg) - 1, dt
+        head[_HRTOL], head[_HHMIN], head[_HMAX] = rtol, h_min, max_substeps
+        head[_HATOL:_HATOL + 4] = atol
+        head[_HRGAP] = r_gap
+        return np.concatenate([head, lam.real, V.ravel(), np.linalg.inv(V).ravel(),
+                               np.linalg.inv(params.R).ravel(), fpm.ravel(), fem.ravel()])
 
     def _waveform(self, t0: float, waveform):
-        """(mode, params, samples) of the kernel's piezo waveform for [t0, t0 + dt]."""
+        """Kernel form (wave = [mode, amp, tau1, tau2, t_start, t_end, dt_w], samples)."""
         if waveform is None or t0 >= getattr(waveform, "end_time", np.inf):
-            return _W_NONE, *self._none
-        if isinstance(waveform, KickWaveform):
-            wp = np.array([waveform.amplitude, waveform.tau1, waveform.tau2, waveform.t_start,
-                           waveform.end_time, 1.0])
-            return _W_KICK, wp, self._none[1]
-        if isinstance(waveform, SampledWaveform):
-            if not waveform.samples:
-                return _W_NONE, *self._none
-            wp = np.array([0.0, 0.0, 0.0, waveform.t_start, waveform.end_time, waveform.dt])
-            return _W_ZOH, wp, waveform.array
-        # any object with voltage(t): piecewise-linear through <= 10 us knots
+            return self._no_wave
+        if isinstance(waveform, (KickWaveform, SampledWaveform)):
+            if waveform is not self._wave_key:  # frozen, so cache per object
+                self._wave_key, self._wave_val = waveform, self._fixed_waveform(waveform)
+            return self._wave_val
+        # any object with voltage(t): piecewise-linear through knots <= 10 us apart
         k = max(2, int(math.ceil(self.dt / 1e-5)))
         tk = t0 + self.dt * np.arange(k + 1) / k
         vk = np.asarray(waveform.voltage(tk), dtype=float)
-        if not np.all(np.isfinite(vk)):
-            raise StepperError("piezo waveform returned non-finite voltages")
-        wp = np.array([0.0, 0.0, 0.0, t0, t0 + self.dt, self.dt / k])
-        return _W_LIN, wp, vk
+        if vk.shape != tk.shape or not np.all(np.isfinite(vk)):
+            raise StepperError("piezo waveform returned non-finite or misshaped voltages")
+        return np.array([_W_LIN, 0.0, 0.0, 0.0, t0, t0 + self.dt, self.dt / k]), vk
+
+    @staticmethod
+    def _fixed_waveform(w):
+        if isinstance(w, KickWaveform):
+            return (np.array([_W_KICK, w.amplitude, w.tau1, w.tau2, w.t_start, w.end_time, 1.0]),
+                    np.zeros(2))
+        if not w.samples:
+            return np.zeros(7), np.zeros(2)
+        return np.array([_W_ZOH, 0.0, 0.0, 0.0, w.t_start, w.end_time, w.dt]), w.array
 
     def step(self, t0: float, x, u_coil, waveform=None) -> np.ndarray:
-        """State (n + 4,) at t0 + dt from state ``x`` at ``t0`` (s).
+        """State (n + 4,) at t0 + dt from state ``x`` (n + 4,) at ``t0`` (s).
 
         ``u_coil`` (n,) coil volts held over the sample; ``waveform`` None or
-        an object with ``voltage(t)`` (piezo volts), evaluated inside the
-        sample. Raises :class:`StepperError` instead of returning non-finite
-        values or when the integration diverges.
+        an object with ``voltage(t)`` (piezo volts, evaluated inside the
+        sample). Raises :class:`StepperError` on a non-finite input or when
+        the integration diverges, never returns non-finite values.
         """
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u_coil, dtype=float)
-        nx = self.params.nx
-        if x.shape != (nx,) or u.shape != (self.params.n,):
-            raise StepperError(f"expected x of shape ({nx},) and u_coil ({self.params.n},), "
-                               f"got {x.shape} and {u.shape}")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and math.isfinite(t0)):
-            raise StepperError("non-finite state, input or time given to the stepper")
-        mode, wp, ws = self._waveform(t0, waveform)
-        out = np.empty(nx)
-        status, acc, rej = _sample(float(t0), self.dt, x, u, self._cp, self._fpm, self._fem,
-                                   self._V, self._Vinv, self._lam, self._Rinv, mode, wp, ws,
-                                   self._atol, self._rtol, self.dt, self._h_min, self._max, out)
+        x = np.asarray(x, dtype=np.float64)
+        u = np.asarray(u_coil, dtype=np.float64)
+        if x.shape != (self.params.nx,) or u.shape != (self.params.n,):
+            raise StepperError(f"expected x of shape ({self.params.nx},) and u_coil "
+                               f"({self.params.n},), got {x.shape} and {u.shape}")
+        wave, ws = self._waveform(t0, waveform)
+        status, acc, rej, out = _entry(float(t0), x, u, wave, ws, self._data)
         self.last_substeps = (acc, rej)
         if status:
-            raise StepperError(f"stepper failed at t = {t0:.6f} s: {_STATUS[status]} "
+            raise StepperError(f"stepper failed at t = {t0!r} s: {_STATUS[status]} "
                                f"after {acc} substeps ({rej} rejected)")
         return out

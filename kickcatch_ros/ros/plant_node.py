@@ -35,6 +35,7 @@ from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.settings import SettingsError
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+POLL_S = 0.002  # lock-step wait granularity, wall s
 PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
 TOPICS = {
     "position": "magnetic/position",
@@ -73,6 +74,7 @@ class PlantSimulator(Node):
         self._cmd_for_k: int | None = None      # sample index the last accepted command answers
         self._next_diag = 0.0
         self._overruns = 0
+        self._events = 0                         # callbacks run, to know when all are drained
         self._wall0 = time.monotonic()
 
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
@@ -100,6 +102,7 @@ class PlantSimulator(Node):
 
     # ------------------------------------------------------------- commands
     def on_coil_cmd(self, msg: CoilVoltageCommand) -> None:
+        self._events += 1
         stamp = from_msg_time(msg.header.stamp)
         if self.lockstep:
             age = 0.0 if stamp == self.stamp_ns() else math.inf
@@ -119,6 +122,7 @@ class PlantSimulator(Node):
         return "stamped in the future of the plant clock"
 
     def on_kick_cmd(self, msg: PiezoKickCommand) -> None:
+        self._events += 1
         start_ns = from_msg_time(msg.start_time)
         start = None if start_ns == 0 else (start_ns - self._t0_ns) * 1e-9
         if msg.shape == PiezoKickCommand.SHAPE_DOUBLE_EXPONENTIAL:
@@ -140,9 +144,10 @@ class PlantSimulator(Node):
         if reason is not None:
             self.get_logger().error(f"piezo kick rejected: {reason}")
         else:
-            self.get_logger().info(f"piezo kick at t = {self.plant.kick.t_start:.6f} s")
+            self.get_logger().info(f"piezo kick at t = {self.plant.kick.t_start:.6f} s (received at t = {self.plant.t:.6f} s): {self.plant.kick}")
 
     def on_reset(self, req: ResetPlant.Request, res: ResetPlant.Response) -> ResetPlant.Response:
+        self._events += 1
         target = "rest" if req.mode == ResetPlant.Request.REST else f"equilibrium{req.equilibrium_index}"
         try:
             res.position = self.plant.reset_to(target)
@@ -214,11 +219,15 @@ class PlantSimulator(Node):
         self.publish_sample()
         self.plant.advance()
 
-    def run_lockstep(self, executor) -> None:
-        """Lock-step mode: publish, wait for the command of this sample, step."""
+    def run_lockstep(self, executor, max_samples: int | None = None) -> None:
+        """Lock-step mode: publish, wait for the command of this sample, step.
+
+        Runs until shutdown, or for ``max_samples`` samples (tests).
+        """
         timeout = self.settings["lockstep.handshake_timeout_s"]
         first = self.settings["lockstep.wait_for_first_command"]
-        while rclpy.ok(context=self.context):
+        stop = None if max_samples is None else self.plant.k + max_samples
+        while rclpy.ok(context=self.context) and (stop is None or self.plant.k < stop):
             k = self.plant.k
             self.publish_sample()
             deadline = time.monotonic() + timeout
@@ -234,8 +243,20 @@ class PlantSimulator(Node):
                     self.get_logger().warn(f"lost command for t = {self.plant.t:.6f} s",
                                            throttle_duration_sec=1.0)
                     break
-                executor.spin_once(timeout_sec=remaining)
+                # A constant timeout keeps rclpy's iterator over ready callbacks alive
+                # between calls (it restarts when the arguments change), so a kick or a
+                # reset waiting behind the coil commands is never starved.
+                executor.spin_once(timeout_sec=POLL_S)
+            self._drain(executor)
             self.plant.advance()
+
+    def _drain(self, executor) -> None:
+        """Run every callback already waiting (kicks, resets) before the plant steps."""
+        for _ in range(100):
+            before = self._events
+            executor.spin_once(timeout_sec=0.0)
+            if self._events == before:
+                return
 
     def publish_sample_again(self) -> None:
         """Republish the current sample's sensors without drawing new noise."""

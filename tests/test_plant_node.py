@@ -1,0 +1,110 @@
+"""The plant-simulator node in-process, with a private rclpy Context."""
+import math
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from kickcatch_interfaces.srv import ResetPlant  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from kickcatch_ros.ros.plant_node import TOPICS, PlantSimulator, from_msg_time  # noqa: E402
+from kickcatch_ros.settings import SettingsError  # noqa: E402
+from ros_helpers import Responder  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+def make(ctx, **params):
+    over = [Parameter(k, value=v) for k, v in params.items()]
+    return PlantSimulator(context=ctx, parameter_overrides=over)
+
+
+def test_lockstep_handshake_advances_one_sample_per_command(ros_context):
+    plant = make(ros_context)
+    resp = Responder(ros_context, voltage=[2.0, 1.0], kick_at_ns=1_000_000)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(resp.node)
+    plant.run_lockstep(ex, max_samples=60)
+    for _ in range(2000):
+        ex.spin_once(timeout_sec=0.001)
+    stamps = [from_msg_time(m.header.stamp) for m in resp.pos]
+    uniq = sorted(set(stamps))
+    assert uniq[:60] == [k * 500_000 for k in range(60)]           # 2 kHz plant time
+    assert [from_msg_time(c.clock) for c in resp.clock][:60] == uniq[:60]
+    assert plant.plant.stats.accepted >= 60 and plant.plant.stats.lost == 0
+    assert plant.plant.stats.kicks_accepted == 1
+    # the held command reaches the coils (ZOH), currents approach R^-1 u
+    assert resp.truth[-1].coil_voltage.tolist() == [2.0, 1.0]
+    assert resp.truth[-1].current[0] == pytest.approx(2.0 / 281.0, rel=0.05)
+    assert max(t.position for t in resp.truth) > 1e-3
+    for m in resp.truth:
+        assert all(math.isfinite(v) for v in (m.position, m.velocity, m.energy))
+
+
+def test_lockstep_waits_for_the_first_command(ros_context):
+    plant = make(ros_context, **{"lockstep.handshake_timeout_s": 0.05})
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    import threading
+    t = threading.Thread(target=plant.run_lockstep, args=(ex, 5), daemon=True)
+    t.start()
+    t.join(0.5)
+    assert plant.plant.k == 0 and t.is_alive()      # nobody answered: time stands still
+    resp = Responder(ros_context)
+    ex.add_node(resp.node)
+    t.join(10.0)
+    assert not t.is_alive() and plant.plant.k == 5
+
+
+def test_lost_commands_are_counted_and_the_watchdog_trips(ros_context):
+    plant = make(ros_context, **{"lockstep.handshake_timeout_s": 0.01,
+                                 "lockstep.wait_for_first_command": False})
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    plant.plant.command_coils([3.0, 3.0])
+    plant.run_lockstep(ex, max_samples=30)       # 15 ms, nobody answers
+    assert plant.plant.stats.lost == 30
+    assert plant.plant.watchdog_active and plant.plant.u_applied.tolist() == [0.0, 0.0]
+
+
+def test_reset_service(ros_context):
+    plant = make(ros_context, clock_mode="realtime")
+    client_node = rclpy.create_node("client", context=ros_context)
+    cli = client_node.create_client(ResetPlant, TOPICS["reset"])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(client_node)
+    assert cli.wait_for_service(timeout_sec=5.0)
+    fut = cli.call_async(ResetPlant.Request(mode=ResetPlant.Request.EQUILIBRIUM,
+                                            equilibrium_index=1))
+    ex.spin_until_future_complete(fut, timeout_sec=5.0)
+    assert fut.result().success and fut.result().position == pytest.approx(5.07e-3, abs=3e-5)
+    fut = cli.call_async(ResetPlant.Request(mode=ResetPlant.Request.EQUILIBRIUM,
+                                            equilibrium_index=7))
+    ex.spin_until_future_complete(fut, timeout_sec=5.0)
+    assert not fut.result().success and "out of range" in fut.result().message
+
+
+def test_realtime_mode_publishes_at_the_sample_rate(ros_context):
+    plant = make(ros_context, clock_mode="realtime")
+    resp = Responder(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(resp.node)
+    end = plant.get_clock().now().nanoseconds + 500_000_000
+    while plant.get_clock().now().nanoseconds < end:
+        ex.spin_once(timeout_sec=0.01)
+    n = len(resp.pos)
+    assert 200 < n <= 1001       # 2 kHz nominal; this shared machine may lag, never lead
+    stamps = np.diff([from_msg_time(m.header.stamp) for m in resp.pos])
+    assert np.all(stamps > 0)
+
+
+def test_bad_parameters_stop_the_node_with_a_clear_error(ros_context):
+    with pytest.raises(SettingsError, match="unknown setup"):
+        make(ros_context, setup="setup9")
+    with pytest.raises(SettingsError, match="clock_mode"):
+        make(ros_context, clock_mode="warp")
