@@ -69,7 +69,9 @@ def run_demo(args: argparse.Namespace) -> int:
             ("settle time (±20 µm band)", f"{s['settle_time_s'] * 1e3:.1f} ms"),
             ("max |coil current|", f"{s['max_abs_current_a'] * 1e3:.3f} mA (coils off)"),
             ("samples exchanged", f"{s['samples']} over {s['t_end_s']:.3f} s plant time"),
-            ("wall time / real-time factor", f"{wall:.2f} s / {s['real_time_factor']:.2f}")]
+            ("lock-step loop", f"{s['samples'] / s['loop_wall_s']:.0f} samples/s, real-time factor "
+                               f"{s['loop_real_time_factor']:.2f}"),
+            ("wall time incl. start-up", f"{wall:.2f} s")]
     print("\n== open-loop kick summary")
     for k, v in rows:
         print(f"  {k:<30} {v}")

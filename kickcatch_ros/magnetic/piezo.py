@@ -124,8 +124,9 @@ class SampledWaveform:
     def voltage(self, t):
         """Held sample at ``t`` (s, scalar or array), V, same shape as ``t``."""
         t = np.asarray(t, dtype=float)
-        k = np.floor((t - self.t_start) / self.dt)
-        on = (k >= 0) & (k < len(self.samples))
-        v = np.where(on, self.array[np.clip(k, 0, max(len(self.samples) - 1, 0)).astype(int)]
-                     if self.samples else 0.0, 0.0)
+        on = (t >= self.t_start) & (t < self.end_time)
+        if not self.samples:
+            on = np.zeros_like(on)
+        k = np.clip(np.floor((t - self.t_start) / self.dt), 0, max(len(self.samples) - 1, 0))
+        v = np.where(on, self.array[k.astype(int)] if self.samples else 0.0, 0.0)
         return float(v) if v.ndim == 0 else v

@@ -53,6 +53,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("kick.scatter_rel", "float", "1-sigma relative scatter of the effective kick",
               0.0, 1.0, default=0.02),
     ParamSpec("publish_ground_truth", "bool", "publish the ground-truth state", default=True),
+    ParamSpec("executor", "str", "rclpy executor: events (rclpy.experimental) or default",
+              choices=("events", "default"), default="events"),
     ParamSpec("diagnostics_period_s", "float", "s, diagnostics period (plant time)", 1e-3,
               100.0, default=0.1),
 )

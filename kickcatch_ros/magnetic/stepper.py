@@ -1,36 +1,51 @@
 """Real-time plant stepper: advances the actuator model by one control sample.
 
-Design (measured on this 2-core machine, setup 1, dt = 0.5 ms; costs are per
-sample, in-process, p50):
+Design:
 
-* Coil currents: exact zero-order hold. Over each substep the back-EMF
-  f_em(z) z_dot is held at its substep-start value, so L di/dt = w - R i with
-  w constant has the closed form i(tau) = R^-1 w + V exp(Lambda tau) V^-1
-  (i_0 - R^-1 w), with -L^-1 R = V Lambda V^-1 (real, negative eigenvalues:
-  L is SPD, R diagonal positive). The mechanics sees this exact i(tau).
-* Mechanics [z, z_dot, d, d_dot]: RODAS4 (Hairer & Wanner, order 4(3),
-  L-stable, stiffly accurate Rosenbrock method with the analytic Jacobian)
-  with per-substep error control. Substeps adapt by themselves: one or two in
-  flight, a few tens through a kick or an impact, a handful at rest on the
-  piezo (the static solution is smooth, L-stability damps the 8 us contact
-  mode). Kick onset/end and sampled-waveform edges are substep boundaries;
-  the kick voltage is evaluated at every stage time.
-* Compiled with numba (``cache=True``), so the first step in a fresh
-  checkout pays a one-off compile of a few seconds.
+* Coil currents: exact zero-order hold of the coil voltages. The back-EMF
+  e = f_em(z) z_dot enters each substep as a known input, linear in time
+  from its value and rate at the substep start (a first-order hold, finer
+  than holding it constant: the currents follow the EMF within 21 us, so a
+  held EMF would lag by a whole substep). For u - e(tau) linear in tau,
+  L di/dt = u - e - R i has the exact closed form i(tau) = ia + ib tau +
+  V exp(Lambda tau) V^-1 (i_0 - ia) with -L^-1 R = V Lambda V^-1 (real
+  negative eigenvalues: L SPD, R diagonal positive): for e = 0 this is expm
+  of the augmented ZOH matrix, for any substep length. The mechanics sees
+  this exact i(tau); the EMF's departure from its hold at the substep end
+  (through R^-1) enters the step-size control with tolerance ``atol_i``.
+* Mechanics [z, z_dot, d, d_dot]: RODAS4 (Hairer & Wanner; order 4(3),
+  L-stable, stiffly accurate Rosenbrock method) with the analytic Jacobian
+  and error control per substep. No Newton iterations: one 4 x 4 solve per
+  stage, done by block elimination (rows 0 and 2 of the Jacobian are fixed).
+  Substeps adapt by themselves: 1 at rest on the piezo (the static solution
+  is smooth and L-stability damps the 8 us contact mode), 1-5 in flight,
+  ~100 through the 0.1 ms contact phase of a kick or an impact. While the
+  mass flies, the free piezo's tolerance grows with the gap (``r_gap``): it
+  only matters through a later contact, and otherwise its 40 us ringing
+  would force small substeps. Kick onset and end and sampled-waveform edges
+  are substep boundaries; the kick is evaluated at every stage time.
+* Compiled with numba (``cache=True``, cache in ``__pycache__`` or
+  $NUMBA_CACHE_DIR): a fresh checkout pays a one-off compile on the first
+  step (8 s on an idle 2-core machine, up to 30 s under load); later
+  processes load the cache in under a second.
+* :meth:`MagneticStepper.step` is pure (no step-size memory across samples).
 
-Alternatives measured before choosing (same machine, same model):
+Measured on this 2-core machine (Setup 1, dt = 0.5 ms, per sample, p50 /
+worst): this kernel 7 us at rest, 7-14 us in flight, 130-330 us in the kick
+sample. Alternatives, same model:
 
-* the same RODAS4 kernel interpreted by CPython (numba's ``py_func``):
-  ~1.1 ms in flight, ~10-50 ms per kick sample: 100x too slow;
-* CasADi, one Function per sample of N fixed implicit-midpoint/Radau-IIA
-  steps with unrolled Newton on bspline forces (``casadi_splines``): call
-  overhead alone ~15 us; N = 1 (flight) ~40 us, N = 50 (contact) ~1.2 ms
-  interpreted (SX), ~0.3 ms code-generated with gcc -O2 and loaded with
-  ``casadi.external``; no error control, so a fixed N either wastes work in
-  flight or under-resolves an impact;
-* scipy ``solve_ivp(Radau)`` per sample at rtol 1e-6: 2-20 ms.
+* the same kernel interpreted by CPython (NUMBA_DISABLE_JIT=1): 255 us at
+  rest, 2.2 ms in flight, 54-106 ms in the kick sample;
+* CasADi: a Function of N fixed 2-stage Radau IIA steps (3 unrolled Newton
+  iterations, exact stage Jacobian, ``casadi_splines`` forces, mapaccum),
+  interpreted: 0.62 / 2.7 / 17.8 ms for N = 1 / 10 / 50; code-generated
+  and compiled with gcc -O2 (``casadi.external``): 0.12 / 0.34 / 1.2 ms;
+  fixed N has no error control, and with N = 50 (10 us) z_dot after the
+  first kick sample is still 25 % off the reference;
+* scipy ``solve_ivp(Radau)`` restarted per sample at rtol 1e-6: 2.8 ms at
+  rest, 0.7 ms in flight, 16-120 ms in the kick sample.
 
-Figures for the chosen kernel are printed by ``bench/bench_magnetic_stepper.py``.
+``bench/bench_magnetic_stepper.py`` prints the current figures.
 """
 from __future__ import annotations
 
@@ -78,13 +93,14 @@ _CC[5, :5] = (0.8083246795921522e1, -0.7981132988064893e1, -0.3152159432874371e2
 _M, _G, _CF, _MP, _KA, _CA, _GAIN, _KC, _FS, _RD, _CAP, _Z0, _IHZ, _EMF, _ZLO, _ZHI, _WP = range(17)
 _NCP = 17
 # header of the packed data vector after the constants, then arrays from _HEAD on
-_HN, _HNINT, _HDT, _HRTOL, _HHMIN, _HMAX, _HRGAP, _HATOL, _HEAD = 17, 18, 19, 20, 21, 22, 23, 24, 28
+_HN, _HNINT, _HDT, _HRTOL, _HHMIN, _HMAX, _HRGAP, _HATOLI, _HATOL = range(17, 26)
+_HEAD = _HATOL + 4
 # waveform modes
 _W_NONE, _W_KICK, _W_ZOH, _W_LIN = 0, 1, 2, 3
 
 
 # ------------------------------------------------------------------ kernel
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _spline(coef, row, z, z0, ihz):
     """Value and slope at z of row ``row`` of uniform-grid piecewise cubics
     (coef: (rows, N-1, 4), ascending powers of z - z_k)."""
@@ -95,7 +111,7 @@ def _spline(coef, row, z, z0, ihz):
     return c0 + dz * (c1 + dz * (c2 + dz * c3)), c1 + dz * (2.0 * c2 + 3.0 * dz * c3)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _ra(s, kc, fs):
     """Activation R_a (eq. 12) and its slope."""
     if s >= 0.0:
@@ -106,16 +122,20 @@ def _ra(s, kc, fs):
     return -kc * s - fs, -kc
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _piezo_u(t, mode, wp, ws):
-    """Piezo voltage (V) and its rate (V/s) at t; wp = [amp, tau1, tau2, t0, t_end, dt_w]."""
-    if mode == _W_NONE or t < wp[3] or t >= wp[4]:
+@njit(cache=True, error_model="numpy")
+def _piezo_u(t, t_mid, mode, wp, ws):
+    """Piezo voltage (V) and its rate (V/s) at t, wp = [amp, tau1, tau2, t0, t_end, dt_w].
+
+    ``t_mid`` (the substep midpoint) picks the sample or segment: substeps never
+    cross an edge, and the midpoint is immune to rounding at the edges."""
+    if mode == _W_NONE or t_mid < wp[3] or t_mid >= wp[4]:
         return 0.0, 0.0
     tau = t - wp[3]
     if mode == _W_KICK:
+        tau = max(tau, 0.0)
         e1, e2 = math.exp(-tau / wp[1]), math.exp(-tau / wp[2])
         return wp[0] * (e2 - e1), wp[0] * (e1 / wp[1] - e2 / wp[2])
-    k = min(int(tau / wp[5]), ws.shape[0] - 1)
+    k = min(int((t_mid - wp[3]) / wp[5]), ws.shape[0] - 1)
     if mode == _W_ZOH:
         return ws[k], 0.0
     k = min(k, ws.shape[0] - 2)
@@ -123,7 +143,7 @@ def _piezo_u(t, mode, wp, ws):
     return ws[k] + slope * (tau - k * wp[5]), slope
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _next_break(t, mode, wp):
     """First waveform discontinuity strictly after t (s), or +inf."""
     if mode == _W_NONE or t >= wp[4]:
@@ -139,13 +159,13 @@ def _next_break(t, mode, wp):
     return min(tb, wp[4])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _currents(tau, iss, cv, V, lam, out, dout):
-    """Exact ZOH current i(tau) and di/dtau (A, A/s), n coils."""
+@njit(cache=True, error_model="numpy")
+def _currents(tau, ia, ib, cv, V, lam, out, dout):
+    """Exact current i(tau) = ia + ib tau + V exp(lam tau) cv and di/dtau (A, A/s)."""
     n = lam.shape[0]
     for r in range(n):
-        out[r] = iss[r]
-        dout[r] = 0.0
+        out[r] = ia[r] + ib[r] * tau
+        dout[r] = ib[r]
     for q in range(n):
         e = math.exp(lam[q] * tau) * cv[q]
         for r in range(n):
@@ -153,7 +173,7 @@ def _currents(tau, iss, cv, V, lam, out, dout):
             dout[r] += V[r, q] * lam[q] * e
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _mech(y, cur, ua, cp, fpm, fem, f, J, with_jac):
     """Mechanical rhs f (4,) and, if with_jac, its Jacobian J (4, 4) at y = [z, zd, d, dd]."""
     z, zd, d, dd = y[0], y[1], y[2], y[3]
@@ -192,7 +212,7 @@ def _mech(y, cur, ua, cp, fpm, fem, f, J, with_jac):
         J[3, 3] = (cb - cp[_CA]) / cp[_MP]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _factor(J, al, F):
     """Factor I al - J for the mechanical Jacobian, whose rows 0 and 2 are
     always [0, 1, 0, 0] and [0, 0, 0, 1]: eliminating k_1 = al k_0 - r_0 and
@@ -210,7 +230,7 @@ def _factor(J, al, F):
     return True
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _solve(F, r):
     """Overwrite r (4,) with (I al - J)^-1 r, using F from :func:`_factor`."""
     s0 = r[1] + F[5] * r[0] - F[6] * r[2]
@@ -248,25 +268,28 @@ def _entry(t0, x, u, wave, ws, data):
     o += n * n
     Rinv = data[o:o + n * n].reshape((n, n))
     o += n * n
+    Lm = data[o:o + n * n].reshape((n, n))
+    o += n * n
     fpm = data[o:o + 4 * nint].reshape((1, nint, 4))
     o += 4 * nint
     fem = data[o:o + 4 * n * nint].reshape((n, nint, 4))
     dt = data[_HDT]
-    st, acc, rej = _sample(t0, dt, x, u, data[:_NCP], fpm, fem, V, Vinv, lam, Rinv,
-                           int(wave[0]), wave[1:], ws, data[_HATOL:_HATOL + 4], data[_HRTOL],
-                           data[_HRGAP], dt, data[_HHMIN], int(data[_HMAX]), out)
+    st, acc, rej = _sample(t0, dt, x, u, data[:_NCP], fpm, fem, V, Vinv, lam, Rinv, Lm,
+                           int(wave[0]), wave[1:], ws, data[_HATOL:_HATOL + 4], data[_HATOLI],
+                           data[_HRTOL], data[_HRGAP], dt, data[_HHMIN], int(data[_HMAX]), out)
     return st, acc, rej, out
 
 
 @njit(cache=True, error_model="numpy")
-def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
-            atol, rtol, r_gap, h0, h_min, max_steps, out):
+def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, Lm, mode, wp, ws,
+            atol, atol_i, rtol, r_gap, h0, h_min, max_steps, out):
     """Advance x (n + 4,) from t0 by dt into out. Returns (status, accepted, rejected)."""
     n = lam.shape[0]
     y = np.empty(4)
     y[0], y[1], y[2], y[3] = x[0], x[1], x[2 + n], x[3 + n]
     i0 = x[2:2 + n].copy()
-    w, iss, cv = np.empty(n), np.empty(n), np.empty(n)
+    w, w1, iss, ib, cv = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    e0, de = np.empty(n), np.empty(n)
     cur, dcur = np.empty(n), np.empty(n)
     f, ft, yn, ys, dy = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
     J, Fm = np.empty((4, 4)), np.empty(9)
@@ -280,12 +303,29 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
             return 4, acc, rej
         # the 1e-13 s guard keeps rounding just below an edge from making a tiny step
         h = min(h_ctrl, t_end - t, _next_break(t + 1e-13, mode, wp) - t)
-        # held back-EMF and the exact current response over this substep
+        ua, dua = _piezo_u(t, t + 0.5 * h, mode, wp, ws)
+        _mech(y, i0, ua, cp, fpm, fem, f, J, True)
+        # The coil drive over the substep is w(tau) = u - e0 - e1 tau, the back-EMF
+        # e = f_em(z) z_dot taken linear in time from its value and rate now
+        # (a first-order hold). For such an input L di/dt = w - R i has the
+        # exact solution i = ia + ib tau + V exp(Lambda tau) V^-1 (i0 - ia)
+        # with ib = R^-1 w1 and ia = R^-1 (w0 - L ib).
         for r in range(n):
-            emf = 0.0
+            e0[r], e1 = 0.0, 0.0
             if cp[_EMF] != 0.0:
-                emf = _spline(fem, r, y[0], cp[_Z0], cp[_IHZ])[0] * y[1]
-            w[r] = u[r] - emf
+                v, dv = _spline(fem, r, y[0], cp[_Z0], cp[_IHZ])
+                e0[r], e1 = v * y[1], dv * y[1] * y[1] + v * f[1]
+            w[r] = u[r] - e0[r]
+            w1[r] = -e1
+        for r in range(n):
+            ib[r] = 0.0
+            for q in range(n):
+                ib[r] += Rinv[r, q] * w1[q]
+        for r in range(n):
+            lb = 0.0
+            for q in range(n):
+                lb += Lm[r, q] * ib[q]
+            w[r] -= lb
         for r in range(n):
             iss[r] = 0.0
             for q in range(n):
@@ -294,9 +334,7 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
             cv[q] = 0.0
             for r in range(n):
                 cv[q] += Vinv[q, r] * (i0[r] - iss[r])
-        _currents(0.0, iss, cv, V, lam, cur, dcur)
-        ua, dua = _piezo_u(t, mode, wp, ws)
-        _mech(y, cur, ua, cp, fpm, fem, f, J, True)
+        _currents(0.0, iss, ib, cv, V, lam, cur, dcur)
         fe_t = 0.0
         for k in range(n):
             fe_t += dcur[k] * _spline(fem, k, y[0], cp[_Z0], cp[_IHZ])[0]
@@ -312,8 +350,8 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
                     ys[r] = y[r]
                     for q in range(st):
                         ys[r] += _A[st, q] * K[q, r]
-                _currents(_C[st] * h, iss, cv, V, lam, cur, dcur)
-                ua = _piezo_u(t + _C[st] * h, mode, wp, ws)[0]
+                _currents(_C[st] * h, iss, ib, cv, V, lam, cur, dcur)
+                ua = _piezo_u(t + _C[st] * h, t + 0.5 * h, mode, wp, ws)[0]
                 _mech(ys, cur, ua, cp, fpm, fem, f, J, False)
                 for r in range(4):
                     acc_r = f[r] + h * _D[st] * ft[r]
@@ -338,12 +376,24 @@ def _sample(t0, dt, x, u, cp, fpm, fem, V, Vinv, lam, Rinv, mode, wp, ws,
             elif r == 3:
                 sc += r_gap * gap * cp[_WP]
             err += (K[5, r] / sc) ** 2
-        err = math.sqrt(err / 4.0)
+        # The back-EMF's departure from its first-order hold, seen through R^-1,
+        # is the current error at the substep end (the coils settle in 21 us).
+        ecur = 0.0
+        if cp[_EMF] != 0.0:
+            for r in range(n):
+                de[r] = (_spline(fem, r, yn[0], cp[_Z0], cp[_IHZ])[0] * yn[1]
+                         - e0[r] + w1[r] * h)
+            for r in range(n):
+                di = 0.0
+                for q in range(n):
+                    di += Rinv[r, q] * de[q]
+                ecur = max(ecur, abs(di) / (atol_i + rtol * abs(i0[r])))
+        err = math.sqrt((err + ecur * ecur) / 5.0)
         if err <= 1.0:
             t += h
             for r in range(4):
                 y[r] = yn[r]
-            _currents(h, iss, cv, V, lam, cur, dcur)
+            _currents(h, iss, ib, cv, V, lam, cur, dcur)
             for r in range(n):
                 i0[r] = cur[r]
             acc += 1
@@ -378,23 +428,28 @@ class MagneticStepper:
     ``params``: :class:`~kickcatch_ros.magnetic.model.ModelParams`; ``dt`` in
     [1e-4, 2e-3] s (default 0.5 ms = 2 kHz; 1e-5..1e-2 accepted). ``rtol`` and
     ``atol`` (for [z, z_dot, d, d_dot] in m, m/s, m, m/s) bound the local
-    error per substep of the mechanics. :meth:`step` is a pure function of
-    its arguments (no step-size memory between samples), hence deterministic.
+    error per substep of the mechanics, ``atol_i`` (A) the coil-current lag
+    behind the back-EMF, ``r_gap`` (1) the free piezo's extra tolerance per
+    metre of gap; more than ``max_substeps`` substeps in one sample, or one
+    shorter than ``h_min`` (s), is a divergence. :meth:`step` is a pure
+    function of its arguments (no step-size memory between samples), hence
+    deterministic.
     """
 
     def __init__(self, params: ModelParams, dt: float = 5e-4, rtol: float = 1e-6,
-                 atol=(1e-11, 1e-7, 1e-11, 1e-7), r_gap: float = 1e-3, h_min: float = 1e-11,
-                 max_substeps: int = 20000) -> None:
+                 atol=(1e-11, 1e-7, 1e-11, 1e-7), atol_i: float = 1e-7, r_gap: float = 1e-3,
+                 h_min: float = 1e-11, max_substeps: int = 20000) -> None:
         if not 1e-5 <= dt <= 1e-2:
             raise ValueError(f"dt = {dt} s is outside [1e-5, 1e-2] s")
         self.params, self.dt = params, float(dt)
-        self._data = self._pack(params, self.dt, rtol, atol, r_gap, h_min, max_substeps)
+        self._data = self._pack(params, self.dt, rtol, atol, atol_i, r_gap, h_min,
+                                max_substeps)
         self._no_wave = (np.zeros(7), np.zeros(2))
         self._wave_key, self._wave_val = None, self._no_wave
         self.last_substeps = (0, 0)
 
     @staticmethod
-    def _pack(params, dt, rtol, atol, r_gap, h_min, max_substeps) -> np.ndarray:
+    def _pack(params, dt, rtol, atol, atol_i, r_gap, h_min, max_substeps) -> np.ndarray:
         """All constants of the kernel in one float vector (layout: _H* indices)."""
         a, fo = params.act, params.forces
         zg = np.asarray(fo.z_grid, dtype=float)
@@ -415,9 +470,10 @@ class MagneticStepper:
         head[_HN], head[_HNINT], head[_HDT] = params.n, len(zg) - 1, dt
         head[_HRTOL], head[_HHMIN], head[_HMAX] = rtol, h_min, max_substeps
         head[_HATOL:_HATOL + 4] = atol
-        head[_HRGAP] = r_gap
+        head[_HRGAP], head[_HATOLI] = r_gap, atol_i
         return np.concatenate([head, lam.real, V.ravel(), np.linalg.inv(V).ravel(),
-                               np.linalg.inv(params.R).ravel(), fpm.ravel(), fem.ravel()])
+                               np.linalg.inv(params.R).ravel(), params.L.ravel(), fpm.ravel(),
+                               fem.ravel()])
 
     def _waveform(self, t0: float, waveform):
         """Kernel form (wave = [mode, amp, tau1, tau2, t_start, t_end, dt_w], samples)."""

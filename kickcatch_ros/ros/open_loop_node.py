@@ -12,13 +12,15 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import rclpy
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
                                       PiezoKickCommand, ProofMassPosition)
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from kickcatch_ros.ros.plant_node import QOS, TOPICS, from_msg_time, to_msg_time
@@ -26,8 +28,10 @@ from kickcatch_ros.settings import ParamSpec
 
 SPECS = (
     ParamSpec("coils", "int", "number of solenoids to command", 1, 16, default=2),
+    # 25 V: the model lands the mass in the 5.07 mm well for any U_p in 20-100 V (README),
+    # so the seeded 2 % kick scatter cannot change where the demo ends
     ParamSpec("kick_voltage_v", "float", "V, piezo peak voltage U_p of eq. (14)", 0.0, 100.0,
-              default=20.0),
+              default=25.0),
     ParamSpec("tau1_s", "float", "s, tau_1 of eq. (14)", 1e-7, 1.0, default=1e-4),
     ParamSpec("tau2_s", "float", "s, tau_2 of eq. (14)", 1e-7, 1.0, default=2.5e-3),
     ParamSpec("kick_time_s", "float", "s plant time of the kick onset", 0.0, 100.0,
@@ -50,6 +54,7 @@ class OpenLoopKick(Node):
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, QOS)
         self.create_subscription(MagneticState, TOPICS["truth"], self.on_truth, QOS)
         self.t: list[float] = []
+        self.wall: list[float] = []       # monotonic wall time of each new sample, s
         self.z: list[float] = []
         self.i_max = 0.0
         self.truth_z: dict[int, float] = {}
@@ -69,6 +74,7 @@ class OpenLoopKick(Node):
         t = ns * 1e-9
         self.t.append(t)
         self.z.append(msg.position)
+        self.wall.append(time.monotonic())
         if not self.kick_sent and t + 1e-12 >= self.p["kick_time_s"] - 2e-3:
             self._kick(ns)
         self._answer(msg)
@@ -109,7 +115,9 @@ class OpenLoopKick(Node):
         return {"kick_voltage_v": self.p["kick_voltage_v"], "samples": int(t.size),
                 "t_end_s": float(t[-1]), "apex_m": float(np.max(z[after])) if after.any() else 0.0,
                 "final_position_m": z_final, "final_truth_m": truth_final,
-                "settle_time_s": settle, "max_abs_current_a": self.i_max}
+                "settle_time_s": settle, "max_abs_current_a": self.i_max,
+                "loop_wall_s": self.wall[-1] - self.wall[0],
+                "loop_real_time_factor": (t[-1] - t[0]) / max(self.wall[-1] - self.wall[0], 1e-9)}
 
 
 def main(args=None) -> int:
@@ -117,7 +125,7 @@ def main(args=None) -> int:
     node = None
     try:
         node = OpenLoopKick()
-        ex = SingleThreadedExecutor()
+        ex = EventsExecutor()  # keeps up with three kHz topics; the default executor lags
         ex.add_node(node)
         while rclpy.ok() and not node.done:
             ex.spin_once(timeout_sec=0.1)

@@ -24,6 +24,7 @@ from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, Magnetic
                                       PiezoKickCommand, ProofMassPosition)
 from kickcatch_interfaces.srv import ResetPlant
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -275,7 +276,11 @@ def main(args=None) -> int:
     node = None
     try:
         node = PlantSimulator()
-        executor = SingleThreadedExecutor()
+        # The events executor halves the per-sample cost of the lock-step loop, which we
+        # drive with spin_once. Its spin() ran no timer callback here (rclpy 7.1.6), so the
+        # real-time mode, which lives on a timer, keeps the default executor.
+        use_events = node.lockstep and node.settings["executor"] == "events"
+        executor = EventsExecutor() if use_events else SingleThreadedExecutor()
         executor.add_node(node)
         if node.lockstep:
             node.run_lockstep(executor)

@@ -1,0 +1,51 @@
+"""The kickcatch command line: equilibria and the demo, as a user runs them."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+KICKCATCH = sys.prefix + "/bin/kickcatch"
+
+
+def run(*args, timeout=300):
+    return subprocess.run([KICKCATCH, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_equilibria_setup1_json_reports_the_design_heights():
+    proc = run("equilibria", "--setup", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(doc) == {"setup", "stable_m", "unstable_m", "slope_N_per_m"}
+    assert doc["setup"] == 1
+    stable = doc["stable_m"]
+    assert len(stable) == 2
+    assert stable[0] == pytest.approx(2.5e-3, abs=2e-5)     # paper: 2.5 mm
+    assert stable[1] == pytest.approx(5.0e-3, abs=1e-4)     # paper: 5 mm (model 5.067 mm)
+    slopes = {float(k): v for k, v in doc["slope_N_per_m"].items()}
+    assert set(slopes) == set(stable) | set(doc["unstable_m"])
+    assert all(slopes[z] < 0 for z in stable) and all(slopes[z] > 0 for z in doc["unstable_m"])
+
+
+@pytest.mark.parametrize("setup,n_design", [(2, 2), (3, 3), (4, 4)])
+def test_equilibria_other_setups_run(setup, n_design):
+    proc = run("equilibria", "--setup", str(setup), "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(doc["stable_m"]) >= n_design
+
+
+def test_unknown_setup_is_a_clear_error():
+    proc = run("equilibria", "--setup", "9")
+    assert proc.returncode == 2 and "unknown setup 'setup9'" in proc.stderr
+
+
+@pytest.mark.ros
+def test_demo_runs_the_plant_open_loop_across_processes(tmp_path):
+    proc = run("demo", "--out", str(tmp_path), "--json", timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["landed_in_upper_well"] and doc["clock_mode"] == "lockstep"
+    assert doc["nearest_equilibrium_m"] > 3e-3                 # the upper (5 mm) well
+    assert doc["max_abs_current_a"] < 1e-3                      # coils off: noise only
+    assert (tmp_path / "summary.json").is_file()
