@@ -10,12 +10,15 @@ find_package(builtin_interfaces REQUIRED)
 # Every interface of the graph; msg_schemas/README.md documents each topic.
 file(GLOB _msgs RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" CONFIGURE_DEPENDS "msg/*.msg")
 file(GLOB _srvs RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" CONFIGURE_DEPENDS "srv/*.srv")
+file(GLOB _actions RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" CONFIGURE_DEPENDS "action/*.action")
 list(SORT _msgs)
 list(SORT _srvs)
+list(SORT _actions)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${_msgs}
   ${_srvs}
+  ${_actions}
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

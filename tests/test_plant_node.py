@@ -97,10 +97,13 @@ def test_realtime_mode_publishes_at_the_sample_rate(ros_context):
     end = plant.get_clock().now().nanoseconds + 500_000_000
     while plant.get_clock().now().nanoseconds < end:
         ex.spin_once(timeout_sec=0.01)
+    # One sample per tick of a 2 kHz wall timer: never ahead of the wall clock (a loaded
+    # machine may fall behind; speed is measured in bench/, not asserted here).
     n = len(resp.pos)
-    assert 200 < n <= 1001       # 2 kHz nominal; this shared machine may lag, never lead
-    stamps = np.diff([from_msg_time(m.header.stamp) for m in resp.pos])
-    assert np.all(stamps > 0)
+    assert 10 <= n <= 1001
+    stamps = np.array([from_msg_time(m.header.stamp) for m in resp.pos])
+    assert np.all(np.diff(stamps) > 0)
+    assert plant.plant.k >= n and plant.plant.t == pytest.approx(plant.plant.k * 5e-4)
 
 
 def test_bad_parameters_stop_the_node_with_a_clear_error(ros_context):

@@ -1,0 +1,1 @@
+"""Rotating sphere micromirror (second paper): parameters and pure physics, no rclpy."""
