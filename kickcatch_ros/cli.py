@@ -52,6 +52,24 @@ def cmd_equilibria(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_launch(args: argparse.Namespace) -> int:
+    from kickcatch_ros.launch import Graph, LaunchError, run_until_signal, start_graph
+    from kickcatch_ros.rosenv import isolated_env
+
+    env = isolated_env(keep_domain=args.keep_domain)
+    print(f"[launch] graph '{args.graph}' ({'lockstep' if args.lockstep else 'realtime'}), "
+          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}",
+          flush=True)
+    graph = Graph(env)
+    try:
+        start_graph(graph, args.graph, args.lockstep, args.params or (), args.param or ())
+    except LaunchError as exc:
+        graph.stop()
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return run_until_signal(graph)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from kickcatch_ros.demo import run_demo
 
@@ -73,9 +91,25 @@ def build_parser() -> argparse.ArgumentParser:
     eq.add_argument("--json", action="store_true", help="last line: one JSON object")
     eq.set_defaults(func=cmd_equilibria)
 
+    launch = sub.add_parser("launch", help="start a node graph, each node in its own process")
+    launch.add_argument("graph", choices=["magnetic"])
+    mode = launch.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="sim time, the plant publishes /clock")
+    mode.add_argument("--realtime", action="store_true", help="wall clock (default)")
+    launch.add_argument("--params", action="append", metavar="FILE",
+                        help="extra ROS 2 parameter file for every node (repeatable)")
+    launch.add_argument("-p", "--param", action="append", metavar="NAME:=VALUE",
+                        help="parameter override for every node (repeatable)")
+    launch.add_argument("--keep-domain", action="store_true",
+                        help="use ROS_DOMAIN_ID from the environment instead of a fresh one")
+    launch.set_defaults(func=cmd_launch)
+
     demo = sub.add_parser("demo", help="the main job: plant and commander as separate processes")
+    demo.add_argument("--open-loop", action="store_true",
+                      help="plant and open_loop_kick only: one kick with the coils off")
     demo.add_argument("--kick-voltage", type=float, default=None,
-                      help="piezo peak voltage U_p, V (default: params/demo.yaml)")
+                      help="piezo peak voltage U_p for moves from rest, V (default: as planned)")
+    demo.add_argument("--quiet", action="store_true", help="do not echo the nodes' logs")
     demo.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
     demo.add_argument("--out", default="out/demo", help="directory for the summary JSON")
     demo.add_argument("--json", action="store_true", help="last line: one JSON object")

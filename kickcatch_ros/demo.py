@@ -1,8 +1,12 @@
-"""The main job: the plant open loop, as separate processes over DDS (no rclpy here).
+"""The main job, as separate processes over DDS (no rclpy here).
 
-Starts ``plant_simulator`` (lock-step by default) and ``open_loop_kick`` in
-their own processes on a ROS domain of this run, waits for the commander's
-summary, and prints where the kick landed the proof mass with the coils off.
+Default: the kick-and-catch tour. ``plant_simulator`` (lock-step),
+``trajectory_planner`` and ``magnetic_controller`` are launched as a graph and
+the ``tour`` client moves the proof mass rest -> 2.5 mm (kick) -> 5 mm ->
+2.5 mm -> rest, printing a table and writing plots.
+
+``--open-loop``: ``plant_simulator`` and ``open_loop_kick`` only; one kick with
+the coils off, and where it landed the proof mass.
 """
 from __future__ import annotations
 
@@ -18,6 +22,52 @@ LANDING_TOLERANCE_M = 50e-6
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    return run_open_loop(args) if args.open_loop else run_tour(args)
+
+
+def run_tour(args: argparse.Namespace) -> int:
+    """Launch the magnetic graph in lock-step and run the tour client against it."""
+    from kickcatch_ros.launch import node_args, start_graph
+
+    env = isolated_env()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tour.json").unlink(missing_ok=True)
+    lockstep = not args.realtime
+    print(f"== demo: kick-and-catch tour through plant_simulator, trajectory_planner, "
+          f"magnetic_controller and tour ({'lockstep' if lockstep else 'realtime'}), "
+          f"each its own process; ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery "
+          f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE']}", flush=True)
+    t0 = time.monotonic()
+    tour_args = node_args("magnetic", "tour.yaml", env, overrides=[
+        f"use_sim_time:={'true' if lockstep else 'false'}", f"out_dir:={out.resolve()}"]
+        + ([f"kick_voltage_v:={float(args.kick_voltage)}"] if args.kick_voltage is not None else []))
+    with Graph(env, echo=not args.quiet) as graph:
+        start_graph(graph, "magnetic", lockstep)
+        tour = graph.start("tour", "tour", tour_args)
+        try:
+            rc = graph.wait(tour, timeout=1800)
+        except LaunchError as exc:
+            print(f"error: {exc}")
+            return 1
+    summary = out / "tour.json"
+    if not summary.is_file():
+        print(f"error: the tour exited with {rc} and wrote no summary")
+        return 1
+    doc = json.loads(summary.read_text())
+    doc["wall_time_s"] = time.monotonic() - t0
+    summary.write_text(json.dumps(doc, indent=2))
+    from kickcatch_ros.magnetic.report import tour_table
+    print("\n== kick-and-catch tour (measured by the tour client over DDS)")
+    print(tour_table(doc["transitions"]))
+    print(f"  plots: {', '.join(doc['plots'])}\n  summary: {summary}")
+    print(f"  wall time {doc['wall_time_s']:.1f} s; {'all transitions succeeded' if doc['success'] else 'FAILED'}")
+    if args.json:
+        print(json.dumps(doc))
+    return 0 if (rc == 0 and doc["success"]) else 1
+
+
+def run_open_loop(args: argparse.Namespace) -> int:
     from kickcatch_ros.magnetic.equilibria import report
 
     env = isolated_env()

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from kickcatch_ros.rosenv import ensure_ros_env
 
+__all__ = ["Graph", "LaunchError", "executable", "share_dir", "start_graph"]
+
 PACKAGE = "kickcatch_ros"
 
 
@@ -128,3 +130,56 @@ class Graph:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+GRAPHS = {
+    # name: [(node name, executable, its own params file)], started in this order
+    "magnetic": [("plant_simulator", "plant_simulator", "plant_simulator.yaml"),
+                 ("trajectory_planner", "trajectory_planner", "trajectory_planner.yaml"),
+                 ("magnetic_controller", "magnetic_controller", "magnetic_controller.yaml")],
+}
+SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml"}
+
+
+def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrides=()) -> list[str]:
+    """--ros-args for one node: its own file, then the shared '/**' file, user files, -p.
+
+    rclpy applies parameter sections in order of first appearance and -p values join the
+    '/**' section, so the node's own file comes first and -p overrides every file.
+    """
+    params = share_dir(env) / "params"
+    args = ["--ros-args", "--params-file", str(params / own),
+            "--params-file", str(params / SHARED_PARAMS[graph])]
+    for f in extra_files:
+        args += ["--params-file", str(Path(f).resolve())]
+    for o in overrides:
+        args += ["-p", o]
+    return args
+
+
+def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrides=()) -> None:
+    """Start every node of graph ``name`` in ``graph``; lock-step nodes follow /clock."""
+    mode = "lockstep" if lockstep else "realtime"
+    for node_name, exe, own in GRAPHS[name]:
+        ov = list(overrides)
+        ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
+                  else f"use_sim_time:={'true' if lockstep else 'false'}")
+        graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov))
+
+
+def run_until_signal(graph: Graph) -> int:
+    """Block until SIGINT/SIGTERM (exit 0 after a clean stop) or until a node dies (exit 1)."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    dead = None
+    while not stop.is_set() and dead is None:
+        dead = next((n for n in graph.nodes if n.proc.poll() is not None), None)
+        stop.wait(0.1)
+    codes = graph.stop()
+    if dead is not None:
+        print(f"[launch] node '{dead.name}' exited with {dead.proc.returncode}; graph stopped",
+              file=sys.stderr)
+        return 1
+    bad = {k: v for k, v in codes.items() if v not in (0, -2, -15, 130)}
+    return 1 if bad else 0

@@ -42,7 +42,7 @@ def test_unknown_setup_is_a_clear_error():
 
 @pytest.mark.ros
 def test_demo_runs_the_plant_open_loop_across_processes(tmp_path):
-    proc = run("demo", "--out", str(tmp_path), "--json", timeout=600)
+    proc = run("demo", "--open-loop", "--out", str(tmp_path), "--json", timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     doc = json.loads(proc.stdout.strip().splitlines()[-1])
     assert doc["landed_in_upper_well"] and doc["clock_mode"] == "lockstep"

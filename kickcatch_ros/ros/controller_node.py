@@ -1,0 +1,340 @@
+"""Flatness-cascade controller node for the magnetic actuator.
+
+Thin layer over :class:`kickcatch_ros.magnetic.controller.MagneticController`.
+It runs once per sensor sample (the plant's fixed rate): when the position and
+the currents of one stamp have arrived it calls ``step`` and publishes the coil
+voltages stamped like the measurement (and a kick, before them, when the
+sequencer asks). The same code path serves real time and lock-step; only the
+plant decides how time advances.
+
+Action ``magnetic/move_to`` (kickcatch_interfaces/MoveTo): trajectory from the
+library file or the planner service -> kick -> tracking -> settle -> coils off.
+A steady-clock watchdog zeroes the coils and reports ERROR when sensor data
+stop arriving for ``stale_timeout_s``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from kickcatch_interfaces.action import MoveTo
+from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, PiezoKickCommand,
+                                      ProofMassPosition)
+from kickcatch_interfaces.srv import PlanTrajectory
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, ControllerSettings,
+                                               MagneticController)
+from kickcatch_ros.magnetic.equilibria import find_equilibria
+from kickcatch_ros.magnetic.forces import load_forces
+from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
+from kickcatch_ros.ros import params as rosparams
+from kickcatch_ros.ros.convert import from_msg_time, to_msg_time, trajectory_from_msg
+from kickcatch_ros.ros.plant_node import QOS, TOPICS
+from kickcatch_ros.ros.planner_node import SERVICE as PLAN_SERVICE
+from kickcatch_ros.settings import ParamSpec, SettingsError
+
+ACTION = "magnetic/move_to"
+PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
+SPECS = (
+    ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
+    ParamSpec("sample_rate_hz", "float", "Hz, control rate = the plant's sample rate", 1000.0,
+              20000.0, default=2000.0),
+    ParamSpec("library_file", "str", "trajectory library (.npz); '' = plan every move",
+              default=""),
+    ParamSpec("planner_timeout_s", "float", "s wall, wait for the planner service", 0.1, 3600.0,
+              default=120.0),
+    ParamSpec("stale_timeout_s", "float", "s wall, no sensor sample for this long -> 0 V",
+              1e-3, 10.0, default=0.1),
+    ParamSpec("rest_tolerance_m", "float", "m, how close to a resting position a move may start",
+              1e-6, 1e-3, default=1e-4),
+    ParamSpec("n_sigma", "int", "sigma parameters for on-demand plans", 0, 100, default=4),
+    ParamSpec("feedback_period_s", "float", "s plant time between action feedback messages",
+              1e-4, 10.0, default=0.005),
+)
+
+
+@dataclass
+class Move:
+    """Book-keeping of the running MoveTo goal (measured quantities only)."""
+
+    goal_z: float
+    t_start: float
+    kick_voltage: float
+    t_final: float
+    done: Future
+    handle: object = None
+    traj: object = None
+    t_track: float = 0.0          # s, plant time at which tracking starts
+    i2: float = 0.0
+    i_max: float = 0.0
+    last_feedback: float = -math.inf
+    z_ref: float = math.nan
+    samples: list = field(default_factory=list)
+
+
+class MagneticControllerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("magnetic_controller", **kwargs)
+        defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
+        flat = rosparams.declare(self, SPECS, defaults)
+        flat |= rosparams.declare(self, CONTROLLER_SPECS, defaults)
+        flat |= rosparams.declare(self, ACTUATOR_SPECS, defaults)
+        for name in flat["magnetic.setups.names"]:
+            flat |= rosparams.declare(self, setup_specs(name), defaults)
+        self.p = flat
+        self.act = from_flat(flat, flat["setup"])
+        self.forces = load_forces(self.act)
+        self.dt = 1.0 / flat["sample_rate_hz"]
+        self.ctrl = MagneticController(self.act, self.forces, self.dt,
+                                       ControllerSettings.from_flat(flat))
+        self.stable = list(find_equilibria(self.act, self.forces).stable_m)
+        self.library = self._load_library(flat["library_file"])
+        self._pos: tuple[int, float] | None = None
+        self._cur: tuple[int, np.ndarray] | None = None
+        self._last_ns = -1
+        self._last_wall = None
+        self._stale = False
+        self.move: Move | None = None
+        self.steps = 0
+        self.step_us = 0.0
+        self.z_hat = math.nan
+        self._u_last = np.zeros(self.act.n_coils)
+
+        self.pub_cmd = self.create_publisher(CoilVoltageCommand, TOPICS["coil_cmd"], QOS)
+        self.pub_kick = self.create_publisher(PiezoKickCommand, TOPICS["kick_cmd"], QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
+        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, QOS)
+        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, QOS)
+        self.plan_client = self.create_client(PlanTrajectory, PLAN_SERVICE)
+        self.action = ActionServer(self, MoveTo, ACTION, execute_callback=self.execute,
+                                   goal_callback=self.on_goal, cancel_callback=self.on_cancel)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.01, self.check_stale, clock=steady)
+        self.create_timer(0.5, self.publish_diagnostics, clock=steady)
+        self.get_logger().info(f"{self.act.setup}: {self.act.n_coils} coils at "
+                               f"{flat['sample_rate_hz']:.0f} Hz, library "
+                               f"{len(self.library)} transitions")
+
+    # ---------------------------------------------------------------- inputs
+    def _load_library(self, path: str) -> dict:
+        if not path:
+            return {}
+        from kickcatch_ros.magnetic.planner import load_library
+        try:
+            return load_library(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise SettingsError(f"cannot load the trajectory library '{path}': {exc}") from exc
+
+    def on_position(self, msg: ProofMassPosition) -> None:
+        self._pos = (from_msg_time(msg.header.stamp), msg.position)
+        self._try_step()
+
+    def on_currents(self, msg: CoilCurrents) -> None:
+        self._cur = (from_msg_time(msg.header.stamp), np.asarray(msg.current, dtype=float))
+        self._try_step()
+
+    def _try_step(self) -> None:
+        """Control once both halves of one sample are in, and only once per stamp."""
+        if self._pos is None or self._cur is None or self._pos[0] != self._cur[0]:
+            return
+        ns = self._pos[0]
+        if ns == self._last_ns:
+            self._publish_cmd(self._u_last, ns)  # the plant offered the same sample again
+            return
+        if ns < self._last_ns:
+            return  # older than what we already answered
+        self._last_ns, self._last_wall = ns, time.monotonic()
+        if self._stale:
+            self._stale = False
+            self.get_logger().info("sensor data back")
+        t0 = time.perf_counter()
+        out = self.ctrl.step(ns * 1e-9, self._pos[1], self._cur[1])
+        self.step_us = (time.perf_counter() - t0) * 1e6
+        self.steps += 1
+        self.z_hat = out.diagnostics.get("z_hat", self.z_hat)
+        if out.kick is not None:
+            self._publish_kick(out.kick.peak_voltage, round(out.kick.start_time * 1e9))
+        self._u_last = out.u_coil
+        self._publish_cmd(out.u_coil, ns)
+        if self.move is not None:
+            self._book(ns * 1e-9, self._cur[1], out)
+
+    def _publish_cmd(self, u, ns: int) -> None:
+        cmd = CoilVoltageCommand(voltage=np.asarray(u, dtype=float).tolist())
+        cmd.header.stamp = to_msg_time(ns)
+        self.pub_cmd.publish(cmd)
+
+    def _publish_kick(self, volts: float, start_ns: int) -> None:
+        k = PiezoKickCommand(shape=PiezoKickCommand.SHAPE_DOUBLE_EXPONENTIAL, peak_voltage=volts,
+                             tau1=self.act.tau1, tau2=self.act.tau2,
+                             start_time=to_msg_time(start_ns))
+        k.header.stamp = to_msg_time(start_ns)
+        self.pub_kick.publish(k)
+
+    def check_stale(self) -> None:
+        """Steady-clock watchdog: no sensor sample for stale_timeout_s -> 0 V, abort, ERROR."""
+        if self._last_wall is None or self._stale:
+            return
+        age = time.monotonic() - self._last_wall
+        if age > self.p["stale_timeout_s"]:
+            self._stale = True
+            self.ctrl.abort()
+            self._u_last = np.zeros(self.act.n_coils)
+            self._publish_cmd(self._u_last, self.get_clock().now().nanoseconds)
+            self.get_logger().error(f"no sensor data for {age:.3f} s: coils at 0 V")
+            self.publish_diagnostics()
+            if self.move is not None and not self.move.done.done():
+                self.move.done.set_result("aborted: sensor data stale")
+
+    # ------------------------------------------------------------ MoveTo action
+    def on_goal(self, goal) -> GoalResponse:
+        if self.move is not None or self.ctrl.busy:
+            self.get_logger().warn("MoveTo rejected: a move is running")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def on_cancel(self, _goal_handle) -> CancelResponse:
+        return CancelResponse.ACCEPT
+
+    def resting_label(self, z: float):
+        """'rest' or the stable height nearest to ``z``, or None if not at a resting position."""
+        candidates = [("rest", 0.0)] + [(h, h) for h in self.stable]
+        label, h = min(candidates, key=lambda c: abs(c[1] - z))
+        return label if abs(h - z) <= self.p["rest_tolerance_m"] else None
+
+    async def execute(self, goal_handle):
+        req = goal_handle.request
+        result = MoveTo.Result()
+        try:
+            start, goal, goal_z = self._endpoints(req.goal_index)
+            traj, kick = await self._trajectory(start, goal, req.kick_voltage)
+        except (ValueError, RuntimeError) as exc:
+            goal_handle.abort()
+            result.message = str(exc)
+            self.get_logger().error(f"MoveTo failed: {exc}")
+            return result
+        t_start = self._last_ns * 1e-9
+        self.move = Move(goal_z=goal_z, t_start=t_start, kick_voltage=kick or 0.0,
+                         t_final=traj.T_f, done=Future(), handle=goal_handle, traj=traj,
+                         t_track=t_start + (self.ctrl.settings.t_kick if kick else 0.0))
+        self.ctrl.start(traj, kick)
+        self.get_logger().info(f"move {start} -> {goal}: T_f = {traj.T_f * 1e3:.1f} ms, "
+                               f"kick {kick or 0.0:.1f} V")
+        outcome = await self.move.done
+        move, self.move = self.move, None
+        z_final = self.z_hat
+        result.final_position, result.final_error = z_final, z_final - goal_z
+        result.t_final, result.kick_voltage = traj.T_f, move.kick_voltage
+        result.settle_time = self._last_ns * 1e-9 - t_start
+        result.current_integral, result.max_current = move.i2, move.i_max
+        result.success = outcome == "settled"
+        result.message = outcome
+        (goal_handle.succeed if result.success else goal_handle.abort)()
+        return result
+
+    def _endpoints(self, goal_index: int):
+        here = self.resting_label(self.z_hat if math.isfinite(self.z_hat) else math.nan)
+        if here is None:
+            raise ValueError(f"not at a resting position (z = {self.z_hat * 1e3:.4f} mm)")
+        if goal_index == MoveTo.Goal.REST:
+            goal, goal_z = "rest", 0.0
+        elif 0 <= goal_index < len(self.stable):
+            goal = goal_z = self.stable[goal_index]
+        else:
+            raise ValueError(f"goal index {goal_index} out of range (REST or 0..{len(self.stable) - 1})")
+        if goal == here:
+            raise ValueError("already at the goal")
+        return here, goal, goal_z
+
+    async def _trajectory(self, start, goal, kick_voltage: float):
+        """(Trajectory, kick volts or None) from the library, else from the planner."""
+        for (s, g), traj in self.library.items():
+            if _same(s, start) and _same(g, goal):
+                kick = traj.meta.get("kick_voltage") or None
+                if math.isfinite(kick_voltage) and kick_voltage != (kick or 0.0):
+                    break  # another kick than the library's: plan it
+                return traj, kick
+        if not self.plan_client.wait_for_service(timeout_sec=0.0):
+            raise RuntimeError(f"no library entry for {start} -> {goal} and no planner at "
+                               f"{PLAN_SERVICE}")
+        req = PlanTrajectory.Request(start_index=self._index(start), start_height=math.nan,
+                                     goal_index=self._index(goal), goal_height=math.nan,
+                                     n_sigma=self.p["n_sigma"])
+        if start == "rest":
+            if math.isfinite(kick_voltage) and kick_voltage > 0:
+                req.kick_voltage = float(kick_voltage)
+            elif not math.isfinite(kick_voltage):
+                req.optimise_kick = True
+        res = await self.plan_client.call_async(req)
+        if res is None or not res.success:
+            raise RuntimeError(f"planner: {res.status if res else 'no answer'}")
+        kick = res.trajectory.kick_voltage or None
+        return trajectory_from_msg(res.trajectory, {"cost": res.cost}), kick
+
+    def _index(self, label) -> int:
+        return MoveTo.Goal.REST if label == "rest" else self.stable.index(label)
+
+    def _book(self, t: float, currents: np.ndarray, out) -> None:
+        """Accumulate the measured figures of the running move; finish it when it ends."""
+        m = self.move
+        m.i2 += float(currents @ currents) * self.dt
+        m.i_max = max(m.i_max, float(np.max(np.abs(currents))))
+        if t - m.last_feedback >= self.p["feedback_period_s"] and m.handle is not None:
+            m.last_feedback = t
+            m.handle.publish_feedback(MoveTo.Feedback(
+                mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
+                reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
+        if not self.ctrl.busy and not m.done.done():
+            m.done.set_result("settled" if self.ctrl.settled else
+                              "settle timeout" if self.ctrl.settle_timed_out else "stopped")
+
+    # -------------------------------------------------------------- diagnostics
+    def publish_diagnostics(self) -> None:
+        level = DiagnosticStatus.ERROR if self._stale else DiagnosticStatus.OK
+        msg = "sensor data stale: coils at 0 V" if self._stale else self.ctrl.mode
+        values = {"mode": self.ctrl.mode, "steps": str(self.steps),
+                  "step_us": f"{self.step_us:.1f}", "z_hat_m": f"{self.z_hat:.7e}"}
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(DiagnosticStatus(level=level, name="magnetic_controller: loop",
+                                           message=msg, hardware_id=f"magnetic/{self.act.setup}",
+                                           values=[KeyValue(key=k, value=v)
+                                                   for k, v in values.items()]))
+        self.pub_diag.publish(arr)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    return abs(float(a) - float(b)) < 1e-6
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MagneticControllerNode()
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SettingsError as exc:
+        print(f"magnetic_controller: parameter error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

@@ -1,0 +1,177 @@
+"""Tour client: sends MoveTo goals one after another and reports each transition.
+
+Default tour (Setup 1): rest -> 2.5 mm with a kick -> 5 mm -> 2.5 mm -> rest.
+Prints a table (transition, kick voltage, T_f, int i^T i dt, max |i|, final
+position error, settle time, coils off at rest), writes PNG plots of position
+and squared currents from the measured topics, and a summary JSON.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from kickcatch_interfaces.action import MoveTo
+from kickcatch_interfaces.msg import CoilCurrents, ProofMassPosition
+from rclpy.action import ActionClient
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from kickcatch_ros.magnetic.report import tour_table
+from kickcatch_ros.ros.controller_node import ACTION
+from kickcatch_ros.ros.convert import from_msg_time
+from kickcatch_ros.ros.plant_node import TOPICS
+from kickcatch_ros.settings import ParamSpec
+
+DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+SPECS = (
+    ParamSpec("goals", "str[]", "goal of each move: an equilibrium index or 'rest'",
+              default=["0", "1", "0", "rest"]),
+    ParamSpec("kick_voltage_v", "float", "V for moves from rest; NaN = as planned", -1.0, 100.0,
+              default=-1.0),
+    ParamSpec("tolerance_m", "float", "m, a transition succeeds within this final error", 1e-7,
+              1e-3, default=2e-5),
+    ParamSpec("dwell_s", "float", "s plant time to watch the coils off at rest after each move",
+              0.0, 10.0, default=0.02),
+    ParamSpec("out_dir", "str", "directory for plots and summary ('' = none)", default=""),
+    ParamSpec("timeout_s", "float", "s wall for one move", 1.0, 3600.0, default=300.0),
+)
+
+
+class Tour(Node):
+    def __init__(self, **kwargs):
+        super().__init__("tour", **kwargs)
+        from kickcatch_ros.ros.params import declare
+        self.p = declare(self, SPECS, {})
+        self.client = ActionClient(self, MoveTo, ACTION)
+        self.t, self.z, self.ti, self.i = [], [], [], []
+        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_pos, DEEP)
+        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_cur, DEEP)
+
+    def on_pos(self, msg):
+        self.t.append(from_msg_time(msg.header.stamp) * 1e-9)
+        self.z.append(msg.position)
+
+    def on_cur(self, msg):
+        self.ti.append(from_msg_time(msg.header.stamp) * 1e-9)
+        self.i.append(list(msg.current))
+
+    def move(self, ex, goal_index: int, kick: float):
+        """Run one MoveTo goal to the end; returns its result (or None on rejection)."""
+        fut = self.client.send_goal_async(MoveTo.Goal(goal_index=goal_index, kick_voltage=kick))
+        ex.spin_until_future_complete(fut, timeout_sec=self.p["timeout_s"])
+        handle = fut.result()
+        if handle is None or not handle.accepted:
+            return None
+        res = handle.get_result_async()
+        ex.spin_until_future_complete(res, timeout_sec=self.p["timeout_s"])
+        return None if res.result() is None else res.result().result
+
+    def dwell(self, ex, seconds: float) -> float:
+        """Watch ``seconds`` of plant time; return max |i| (A) over its second half.
+
+        The first half lets samples from before the switch-off, still queued when
+        the result arrived, pass.
+        """
+        if not self.ti:
+            return math.nan
+        t_end = self.ti[-1] + seconds
+        while rclpy.ok() and (not self.ti or self.ti[-1] < t_end):
+            ex.spin_once(timeout_sec=0.1)
+        ti, i = np.asarray(self.ti), np.asarray(self.i)
+        tail = i[ti >= t_end - seconds / 2]
+        return float(np.max(np.abs(tail))) if tail.size else math.nan
+
+
+def run(node: Tour, ex) -> tuple[list[dict], bool]:
+    if not node.client.wait_for_server(timeout_sec=60.0):
+        raise RuntimeError(f"no MoveTo action server at {ACTION}")
+    # let the controller's observer see the plant first (it starts moves from a resting position)
+    end = time.monotonic() + 60.0
+    while len(node.t) < 50 and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.1)
+    if len(node.t) < 50:
+        raise RuntimeError("no sensor data from the plant")
+    rows, ok, here = [], True, "rest"
+    for goal in node.p["goals"]:
+        idx = MoveTo.Goal.REST if goal == "rest" else int(goal)
+        kick = node.p["kick_voltage_v"] if here == "rest" and node.p["kick_voltage_v"] >= 0 \
+            else math.nan
+        res = node.move(ex, idx, kick)
+        coil_max = node.dwell(ex, node.p["dwell_s"])
+        row = {"transition": f"{here} -> {goal}", "success": bool(res and res.success),
+               "message": res.message if res else "rejected or timed out"}
+        if res is not None:
+            row.update(kick_voltage_v=res.kick_voltage, t_final_s=res.t_final,
+                       current_integral_a2s=res.current_integral, max_current_a=res.max_current,
+                       final_error_m=res.final_error, settle_time_s=res.settle_time,
+                       rest_current_max_a=coil_max)
+            row["success"] = (row["success"] and abs(res.final_error) <= node.p["tolerance_m"]
+                              and coil_max < 1e-4)
+        rows.append(row)
+        ok &= row["success"]
+        node.get_logger().info(f"{row['transition']}: {row['message']}")
+        if not row["success"]:
+            break
+        here = goal
+    return rows, ok
+
+
+def plot(node: Tour, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t, z = np.asarray(node.t), np.asarray(node.z)
+    ti, i = np.asarray(node.ti), np.asarray(node.i).reshape(len(node.ti), -1)
+    files = []
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(t, z * 1e3, lw=0.8)
+    ax.set(xlabel="t / s", ylabel="z / mm", title="proof-mass position (measured)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    files.append(out / "tour_position.png")
+    fig.savefig(files[-1], dpi=120)
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(ti, (i ** 2).sum(axis=1) * 1e6, lw=0.8)
+    ax.set(xlabel="t / s", ylabel="Σ i² / mA²", title="sum of squared coil currents (measured)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    files.append(out / "tour_currents.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close("all")
+    return files
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Tour()
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        rows, ok = run(node, ex)
+        print(tour_table(rows), flush=True)
+        if node.p["out_dir"]:
+            out = Path(node.p["out_dir"])
+            out.mkdir(parents=True, exist_ok=True)
+            files = plot(node, out)
+            (out / "tour.json").write_text(json.dumps({"transitions": rows, "success": ok,
+                                                       "plots": [str(f) for f in files]},
+                                                      indent=2))
+        print(json.dumps({"transitions": rows, "success": ok}), flush=True)
+        return 0 if ok else 1
+    except RuntimeError as exc:
+        print(f"tour: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
