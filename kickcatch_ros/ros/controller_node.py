@@ -77,6 +77,8 @@ class Move:
     t_track: float = 0.0          # s, plant time at which tracking starts
     i2: float = 0.0
     i_max: float = 0.0
+    z_final: float = math.nan     # m, estimate at the switch-off
+    t_end: float = math.nan       # s, plant time of the switch-off
     last_feedback: float = -math.inf
     z_ref: float = math.nan
     samples: list = field(default_factory=list)
@@ -223,7 +225,7 @@ class MagneticControllerNode(Node):
             result.message = str(exc)
             self.get_logger().error(f"MoveTo failed: {exc}")
             return result
-        t_start = self._last_ns * 1e-9
+        t_start = self._last_ns * 1e-9 + self.dt  # the move begins with the next sample
         self.move = Move(goal_z=goal_z, t_start=t_start, kick_voltage=kick or 0.0,
                          t_final=traj.T_f, done=Future(), handle=goal_handle, traj=traj,
                          t_track=t_start + (self.ctrl.settings.t_kick if kick else 0.0))
@@ -232,10 +234,11 @@ class MagneticControllerNode(Node):
                                f"kick {kick or 0.0:.1f} V")
         outcome = await self.move.done
         move, self.move = self.move, None
-        z_final = self.z_hat
+        z_final = move.z_final if math.isfinite(move.z_final) else self.z_hat
         result.final_position, result.final_error = z_final, z_final - goal_z
         result.t_final, result.kick_voltage = traj.T_f, move.kick_voltage
-        result.settle_time = self._last_ns * 1e-9 - t_start
+        t_end = move.t_end if math.isfinite(move.t_end) else self._last_ns * 1e-9
+        result.settle_time = t_end - t_start
         result.current_integral, result.max_current = move.i2, move.i_max
         result.success = outcome == "settled"
         result.message = outcome
@@ -295,6 +298,7 @@ class MagneticControllerNode(Node):
                 mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
                 reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
         if not self.ctrl.busy and not m.done.done():
+            m.z_final, m.t_end = self.z_hat, t
             m.done.set_result("settled" if self.ctrl.settled else
                               "settle timeout" if self.ctrl.settle_timed_out else "stopped")
 
