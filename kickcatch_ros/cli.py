@@ -2,6 +2,8 @@
 
     kickcatch run <exe> [--ros-args ...]     start a node as ros2run would
     kickcatch equilibria --setup N [--json]  equilibria of F_pm(z) - m g
+    kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
+    kickcatch launch magnetic [--lockstep]   the magnetic graph, a process per node
     kickcatch demo                           the main job (see README)
 
 With ``--json`` a command's last stdout line is one JSON object.
@@ -52,6 +54,12 @@ def cmd_equilibria(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan_library(args: argparse.Namespace) -> int:
+    from kickcatch_ros.magnetic.planner import main_library
+
+    return main_library(args.args)
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     from kickcatch_ros.launch import Graph, LaunchError, run_until_signal, start_graph
     from kickcatch_ros.rosenv import isolated_env
@@ -91,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     eq.add_argument("--json", action="store_true", help="last line: one JSON object")
     eq.set_defaults(func=cmd_equilibria)
 
+    lib = sub.add_parser("plan-library", add_help=False,
+                         help="plan every transition of a setup once and save the library")
+    lib.add_argument("args", nargs=argparse.REMAINDER,
+                     help="--setup setupN --out FILE.npz [--n-sigma S] [--kick-voltage V|optimise|none]")
+    lib.set_defaults(func=cmd_plan_library)
+
     launch = sub.add_parser("launch", help="start a node graph, each node in its own process")
     launch.add_argument("graph", choices=["magnetic"])
     mode = launch.add_mutually_exclusive_group()
@@ -118,6 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["plan-library"]:  # its own parser, options and --help included
+        from kickcatch_ros.magnetic.planner import main_library
+        return main_library(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

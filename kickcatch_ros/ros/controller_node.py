@@ -29,6 +29,7 @@ from kickcatch_interfaces.srv import PlanTrajectory
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -58,6 +59,8 @@ SPECS = (
     ParamSpec("rest_tolerance_m", "float", "m, how close to a resting position a move may start",
               1e-6, 1e-3, default=1e-4),
     ParamSpec("n_sigma", "int", "sigma parameters for on-demand plans", 0, 100, default=4),
+    ParamSpec("executor", "str", "rclpy executor: default (SingleThreadedExecutor) or events",
+              choices=("default", "events"), default="default"),
     ParamSpec("feedback_period_s", "float", "s plant time between action feedback messages",
               1e-4, 10.0, default=0.005),
 )
@@ -328,7 +331,7 @@ def main(args=None) -> int:
     node = None
     try:
         node = MagneticControllerNode()
-        ex = SingleThreadedExecutor()
+        ex = EventsExecutor() if node.p["executor"] == "events" else SingleThreadedExecutor()
         ex.add_node(node)
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -102,7 +102,9 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
         idx = MoveTo.Goal.REST if goal == "rest" else int(goal)
         kick = node.p["kick_voltage_v"] if here == "rest" and node.p["kick_voltage_v"] >= 0 \
             else math.nan
+        wall0 = time.monotonic()
         res = node.move(ex, idx, kick)
+        wall = time.monotonic() - wall0
         coil_max = node.dwell(ex, node.p["dwell_s"])
         row = {"transition": f"{here} -> {goal}", "success": bool(res and res.success),
                "message": res.message if res else "rejected or timed out"}
@@ -110,7 +112,7 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
             row.update(kick_voltage_v=res.kick_voltage, t_final_s=res.t_final,
                        current_integral_a2s=res.current_integral, max_current_a=res.max_current,
                        final_error_m=res.final_error, settle_time_s=res.settle_time,
-                       rest_current_max_a=coil_max)
+                       rest_current_max_a=coil_max, wall_s=wall)
             row["success"] = (row["success"] and abs(res.final_error) <= node.p["tolerance_m"]
                               and coil_max < 1e-4)
         rows.append(row)

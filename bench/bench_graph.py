@@ -1,0 +1,151 @@
+"""The magnetic graph: real-time factor of one tour, and controller-loop jitter.
+
+Measured side by side in one run:
+
+1. Real-time factor of the same tour (rest -> 2.5 mm with a kick -> 5 mm -> 2.5 mm -> rest,
+   trajectories from one library planned beforehand): in-process (plant + controller core in
+   one Python process) against lock-step across processes (plant_simulator,
+   magnetic_controller and tour over Fast DDS). Planning is excluded from both.
+2. Wall-clock jitter of the controller loop at the default rate (2 kHz) in real-time mode, for
+   the default executor and rclpy.experimental.EventsExecutor: a probe records when each coil
+   command arrives; the period error is its deviation from 0.5 ms, a missed deadline a command
+   later than 1.5 periods after the previous one.
+
+    .venv/bin/python bench/bench_graph.py [--json] [--seconds 3]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from kickcatch_ros.launch import Graph, node_args, start_graph
+from kickcatch_ros.magnetic.closed_loop import run_transition
+from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController
+from kickcatch_ros.magnetic.forces import load_forces
+from kickcatch_ros.magnetic.params import load_actuator
+from kickcatch_ros.magnetic.planner import build_library, load_library
+from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
+from kickcatch_ros.rosenv import isolated_env
+from kickcatch_ros.settings import PARAMS_DIR, load_params
+
+TOUR = ["0", "1", "0", "rest"]
+
+
+def library(path: Path) -> dict:
+    if not path.is_file():
+        build_library("setup1", path, n_sigma=4, progress=True)
+    return load_library(path)
+
+
+def in_process(lib: dict) -> dict:
+    act = load_actuator("setup1")
+    forces = load_forces(act)
+    plant = MagneticPlant(act, forces, PlantSettings.from_flat(
+        load_params([PARAMS_DIR / "plant_simulator.yaml"], "plant_simulator")))
+    ctrl = MagneticController(act, forces, plant.dt, ControllerSettings.from_flat(
+        load_params([PARAMS_DIR / "magnetic_controller.yaml"], "magnetic_controller")))
+    levels = {"rest": "rest", **{str(i): z for i, z in enumerate(plant.stable_equilibria())}}
+    here, sim, wall = "rest", 0.0, 0.0
+    for goal in TOUR:
+        key = next(k for k in lib if _same(k[0], levels[here]) and _same(k[1], levels[goal]))
+        traj = lib[key]
+        t0, w0 = plant.t, time.perf_counter()
+        run_transition(plant, ctrl, traj, traj.meta.get("kick_voltage"), hold_after=0.02)
+        wall += time.perf_counter() - w0
+        sim += plant.t - t0
+        here = goal
+    return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall}
+
+
+def through_graph(lib_path: Path) -> dict:
+    env = isolated_env()
+    with tempfile.TemporaryDirectory() as out, Graph(env, echo=False) as g:
+        start_graph(g, "magnetic", True, overrides=[f"library_file:={lib_path}"])
+        tour = g.start("tour", "tour", node_args("magnetic", "tour.yaml", env, overrides=[
+            "use_sim_time:=true", f"out_dir:={out}"]))
+        g.wait(tour, timeout=1800)
+        doc = json.loads((Path(out) / "tour.json").read_text())
+    rows = doc["transitions"]
+    sim = sum(r["settle_time_s"] + 0.02 for r in rows)   # each move plus the 20 ms dwell
+    wall = sum(r["wall_s"] for r in rows)
+    return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall, "success": doc["success"]}
+
+
+def jitter(executor: str, seconds: float) -> dict:
+    """Arrival times of the controller's commands in real time, seen by a probe process."""
+    import rclpy
+    from kickcatch_interfaces.msg import CoilVoltageCommand
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    env = isolated_env()
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "AMENT_PREFIX_PATH",
+                                           "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    arrivals: list[float] = []
+    node = rclpy.create_node("jitter_probe", context=ctx)
+    node.create_subscription(CoilVoltageCommand, "magnetic/cmd/coil_voltage",
+                             lambda m: arrivals.append(time.perf_counter()),
+                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(node)
+    with Graph(env, echo=False) as g:
+        g.start("plant", "plant_simulator", node_args(
+            "magnetic", "plant_simulator.yaml", env, overrides=["clock_mode:=realtime"]))
+        g.start("controller", "magnetic_controller", node_args(
+            "magnetic", "magnetic_controller.yaml", env, overrides=[f"executor:={executor}"]))
+        end = time.perf_counter() + 60.0
+        while len(arrivals) < 200 and time.perf_counter() < end:   # start-up and warm-up
+            ex.spin_once(timeout_sec=0.05)
+        arrivals.clear()
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            ex.spin_once(timeout_sec=0.05)
+    ex.shutdown()
+    ctx.shutdown()
+    period = np.diff(arrivals)
+    dt = 5e-4
+    err = np.abs(period - dt) * 1e6
+    return {"commands_per_s": len(arrivals) / seconds, "p50_period_error_us": float(np.percentile(err, 50)),
+            "p99_period_error_us": float(np.percentile(err, 99)),
+            "missed_deadlines": int(np.sum(period > 1.5 * dt)), "samples": int(period.size)}
+
+
+def _same(a, b) -> bool:
+    return a == b if isinstance(a, str) or isinstance(b, str) else abs(a - b) < 1e-6
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--seconds", type=float, default=3.0, help="jitter window per executor, s")
+    ap.add_argument("--library", default="out/bench/library_setup1.npz")
+    args = ap.parse_args()
+    lib_path = Path(args.library).resolve()
+    lib_path.parent.mkdir(parents=True, exist_ok=True)
+    lib = library(lib_path)
+    rtf = {"in_process": in_process(lib), "lockstep_graph": through_graph(lib_path)}
+    jit = {ex: jitter(ex, args.seconds) for ex in ("default", "events")}
+    print("tour (4 transitions, plans from the library)   plant s   wall s      RTF")
+    for k, r in rtf.items():
+        print(f"  {k:<44}{r['plant_s']:8.3f} {r['wall_s']:8.2f} {r['rtf']:8.3f}")
+    print(f"  in-process / lock-step graph: {rtf['in_process']['rtf'] / rtf['lockstep_graph']['rtf']:.1f}x")
+    print("controller loop, real time, 2 kHz     cmds/s   p50 |err| us  p99 |err| us  missed")
+    for k, r in jit.items():
+        print(f"  {k:<36}{r['commands_per_s']:7.0f} {r['p50_period_error_us']:13.0f} "
+              f"{r['p99_period_error_us']:13.0f} {r['missed_deadlines']:7d}/{r['samples']}")
+    if args.json:
+        print(json.dumps({"rtf": rtf, "jitter": jit}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
