@@ -7,7 +7,6 @@ import logging
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.interpolate import CubicSpline
 
 from kickcatch_ros.magnetic import forces as fm
 from kickcatch_ros.magnetic.params import load_actuator

@@ -22,7 +22,8 @@ def make(ctx, **params):
 
 
 def test_lockstep_handshake_advances_one_sample_per_command(ros_context):
-    plant = make(ros_context)
+    # a generous handshake timeout: on a loaded machine a 0.2 s stall would count as lost
+    plant = make(ros_context, **{"lockstep.handshake_timeout_s": 10.0})
     resp = Responder(ros_context, voltage=[2.0, 1.0], kick_at_ns=1_000_000)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(plant)

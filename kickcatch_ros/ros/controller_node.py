@@ -15,12 +15,10 @@ stop arriving for ``stale_timeout_s``.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.action import MoveTo
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, PiezoKickCommand,
@@ -28,7 +26,6 @@ from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, PiezoKic
 from kickcatch_interfaces.srv import PlanTrajectory
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
@@ -41,6 +38,7 @@ from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time, trajectory_from_msg
 from kickcatch_ros.ros.plant_node import QOS, TOPICS
+from kickcatch_ros.ros.runner import run_node, spin
 from kickcatch_ros.ros.planner_node import SERVICE as PLAN_SERVICE
 from kickcatch_ros.settings import ParamSpec, SettingsError
 
@@ -326,22 +324,9 @@ def _same(a, b) -> bool:
     return abs(float(a) - float(b)) < 1e-6
 
 
+def _run(node: MagneticControllerNode) -> int:
+    return spin(node, EventsExecutor() if node.p["executor"] == "events" else None)
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MagneticControllerNode()
-        ex = EventsExecutor() if node.p["executor"] == "events" else SingleThreadedExecutor()
-        ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SettingsError as exc:
-        print(f"magnetic_controller: parameter error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(MagneticControllerNode, "magnetic_controller", args, _run)

@@ -19,11 +19,11 @@ import numpy as np
 import rclpy
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
                                       PiezoKickCommand, ProofMassPosition)
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from kickcatch_ros.ros.plant_node import QOS, TOPICS, from_msg_time, to_msg_time
+from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
 SPECS = (
@@ -120,29 +120,22 @@ class OpenLoopKick(Node):
                 "loop_real_time_factor": (t[-1] - t[0]) / max(self.wall[-1] - self.wall[0], 1e-9)}
 
 
+def _run(node: OpenLoopKick) -> int:
+    ex = EventsExecutor()  # keeps up with three kHz topics; the default executor lags
+    ex.add_node(node)
+    while rclpy.ok() and not node.done:
+        ex.spin_once(timeout_sec=0.1)
+    if not node.done:
+        return 1
+    summary = node.summary()
+    print(json.dumps(summary), flush=True)
+    if node.p["summary_file"]:
+        Path(node.p["summary_file"]).write_text(json.dumps(summary, indent=2))
+    return 0
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = OpenLoopKick()
-        ex = EventsExecutor()  # keeps up with three kHz topics; the default executor lags
-        ex.add_node(node)
-        while rclpy.ok() and not node.done:
-            ex.spin_once(timeout_sec=0.1)
-        if not node.done:
-            return 1
-        summary = node.summary()
-        print(json.dumps(summary), flush=True)
-        if node.p["summary_file"]:
-            Path(node.p["summary_file"]).write_text(json.dumps(summary, indent=2))
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    return run_node(OpenLoopKick, "open_loop_kick", args, _run)
 
 
 if __name__ == "__main__":

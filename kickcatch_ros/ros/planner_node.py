@@ -7,11 +7,8 @@ empty trajectory; it is never handed out as a reference.
 from __future__ import annotations
 
 import math
-import sys
 
-import rclpy
 from kickcatch_interfaces.srv import PlanTrajectory
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from kickcatch_ros.magnetic.equilibria import find_equilibria
@@ -19,7 +16,8 @@ from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import trajectory_to_msg
-from kickcatch_ros.settings import ParamSpec, SettingsError
+from kickcatch_ros.ros.runner import run_node
+from kickcatch_ros.settings import ParamSpec
 
 SERVICE = "magnetic/plan"
 PARAM_FILES = ("trajectory_planner.yaml", "magnetic_actuator.yaml")
@@ -93,21 +91,4 @@ class TrajectoryPlanner(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrajectoryPlanner()
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SettingsError as exc:
-        print(f"trajectory_planner: parameter error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(TrajectoryPlanner, "trajectory_planner", args)

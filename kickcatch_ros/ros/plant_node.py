@@ -13,7 +13,6 @@ contract is in msg_schemas/README.md. Two clock modes:
 from __future__ import annotations
 
 import math
-import sys
 import time
 
 import numpy as np
@@ -23,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
                                       PiezoKickCommand, ProofMassPosition)
 from kickcatch_interfaces.srv import ResetPlant
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -33,7 +32,8 @@ from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
 from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
 from kickcatch_ros.ros import params as rosparams
-from kickcatch_ros.settings import SettingsError
+from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
+from kickcatch_ros.ros.runner import run_node, spin
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 POLL_S = 0.002  # lock-step wait granularity, wall s
@@ -46,14 +46,6 @@ TOPICS = {
     "kick_cmd": "magnetic/cmd/piezo_kick",
     "reset": "magnetic/reset",
 }
-
-
-def to_msg_time(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def from_msg_time(t: Time) -> int:
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
 class PlantSimulator(Node):
@@ -271,29 +263,17 @@ class PlantSimulator(Node):
         self.pub_cur.publish(cur)
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantSimulator()
-        # The events executor halves the per-sample cost of the lock-step loop, which we
-        # drive with spin_once. Its spin() ran no timer callback here (rclpy 7.1.6), so the
-        # real-time mode, which lives on a timer, keeps the default executor.
-        use_events = node.lockstep and node.settings["executor"] == "events"
-        executor = EventsExecutor() if use_events else SingleThreadedExecutor()
-        executor.add_node(node)
-        if node.lockstep:
-            node.run_lockstep(executor)
-        else:
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SettingsError as exc:
-        print(f"plant_simulator: parameter error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+def _run(node: PlantSimulator) -> int:
+    # The events executor halves the per-sample cost of the lock-step loop, which we
+    # drive with spin_once. Its spin() ran no timer callback here (rclpy 7.1.6), so the
+    # real-time mode, which lives on a timer, keeps the default executor.
+    if not node.lockstep:
+        return spin(node)
+    executor = EventsExecutor() if node.settings["executor"] == "events" else SingleThreadedExecutor()
+    executor.add_node(node)
+    node.run_lockstep(executor)
     return 0
+
+
+def main(args=None) -> int:
+    return run_node(PlantSimulator, "plant_simulator", args, _run)

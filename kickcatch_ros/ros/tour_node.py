@@ -18,7 +18,7 @@ import rclpy
 from kickcatch_interfaces.action import MoveTo
 from kickcatch_interfaces.msg import CoilCurrents, ProofMassPosition
 from rclpy.action import ActionClient
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -26,6 +26,7 @@ from kickcatch_ros.magnetic.report import tour_table
 from kickcatch_ros.ros.controller_node import ACTION
 from kickcatch_ros.ros.convert import from_msg_time
 from kickcatch_ros.ros.plant_node import TOPICS
+from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
@@ -149,31 +150,24 @@ def plot(node: Tour, out: Path) -> list[Path]:
     return files
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
+def _run(node: Tour) -> int:
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
     try:
-        node = Tour()
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
         rows, ok = run(node, ex)
-        print(tour_table(rows), flush=True)
-        if node.p["out_dir"]:
-            out = Path(node.p["out_dir"])
-            out.mkdir(parents=True, exist_ok=True)
-            files = plot(node, out)
-            (out / "tour.json").write_text(json.dumps({"transitions": rows, "success": ok,
-                                                       "plots": [str(f) for f in files]},
-                                                      indent=2))
-        print(json.dumps({"transitions": rows, "success": ok}), flush=True)
-        return 0 if ok else 1
     except RuntimeError as exc:
         print(f"tour: {exc}", file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    print(tour_table(rows), flush=True)
+    if node.p["out_dir"]:
+        out = Path(node.p["out_dir"])
+        out.mkdir(parents=True, exist_ok=True)
+        files = plot(node, out)
+        (out / "tour.json").write_text(json.dumps({"transitions": rows, "success": ok,
+                                                   "plots": [str(f) for f in files]}, indent=2))
+    print(json.dumps({"transitions": rows, "success": ok}), flush=True)
+    return 0 if ok else 1
+
+
+def main(args=None) -> int:
+    return run_node(Tour, "tour", args, _run)
