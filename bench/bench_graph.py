@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -113,6 +114,9 @@ def jitter(executor: str, seconds: float) -> dict:
     ctx.shutdown()
     period = np.diff(arrivals)
     dt = 5e-4
+    if period.size < 2:
+        return {"commands_per_s": len(arrivals) / seconds, "p50_period_error_us": math.nan,
+                "p99_period_error_us": math.nan, "missed_deadlines": 0, "samples": 0}
     err = np.abs(period - dt) * 1e6
     return {"commands_per_s": len(arrivals) / seconds, "p50_period_error_us": float(np.percentile(err, 50)),
             "p99_period_error_us": float(np.percentile(err, 99)),

@@ -11,4 +11,4 @@ magnetic_controller:
     rest_tolerance_m: 1.0e-4      # m, a move starts only this close to a resting position
     n_sigma: 4                    # sigma parameters of on-demand plans
     feedback_period_s: 0.005      # s plant time between MoveTo feedback messages
-    executor: default             # default (SingleThreadedExecutor) | events (rclpy.experimental.EventsExecutor)
+    executor: events              # events (rclpy.experimental.EventsExecutor, ~2x the default in bench/) | default

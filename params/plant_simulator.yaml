@@ -28,4 +28,4 @@ plant_simulator:
       scatter_rel: 0.02               # 1-sigma relative scatter of the effective kick (random tube impacts, Section 3.2)
     publish_ground_truth: true        # magnetic/ground_truth (never needed by controllers)
     diagnostics_period_s: 0.1         # /diagnostics period, plant time
-    executor: events                  # lock-step loop: events (rclpy.experimental.EventsExecutor) | default
+    executor: events                  # events (rclpy.experimental.EventsExecutor) | default (SingleThreadedExecutor)

@@ -58,7 +58,7 @@ SPECS = (
               1e-6, 1e-3, default=1e-4),
     ParamSpec("n_sigma", "int", "sigma parameters for on-demand plans", 0, 100, default=4),
     ParamSpec("executor", "str", "rclpy executor: default (SingleThreadedExecutor) or events",
-              choices=("default", "events"), default="default"),
+              choices=("default", "events"), default="events"),
     ParamSpec("feedback_period_s", "float", "s plant time between action feedback messages",
               1e-4, 10.0, default=0.005),
 )

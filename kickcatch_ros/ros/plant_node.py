@@ -264,12 +264,10 @@ class PlantSimulator(Node):
 
 
 def _run(node: PlantSimulator) -> int:
-    # The events executor halves the per-sample cost of the lock-step loop, which we
-    # drive with spin_once. Its spin() ran no timer callback here (rclpy 7.1.6), so the
-    # real-time mode, which lives on a timer, keeps the default executor.
-    if not node.lockstep:
-        return spin(node)
+    # the events executor halves the per-sample cost of the lock-step loop (bench/)
     executor = EventsExecutor() if node.settings["executor"] == "events" else SingleThreadedExecutor()
+    if not node.lockstep:
+        return spin(node, executor)
     executor.add_node(node)
     node.run_lockstep(executor)
     return 0

@@ -12,10 +12,15 @@ from kickcatch_ros.settings import SettingsError
 
 
 def spin(node: Node, executor=None) -> int:
-    """Default body: spin ``node`` until shutdown."""
+    """Default body: run ``node``'s callbacks until shutdown.
+
+    A loop of ``spin_once`` rather than ``spin()``: with rclpy 7.1.6 the
+    ``EventsExecutor.spin()`` ran no callback at all here, ``spin_once`` does.
+    """
     ex = executor or SingleThreadedExecutor()
     ex.add_node(node)
-    ex.spin()
+    while rclpy.ok(context=node.context):
+        ex.spin_once(timeout_sec=0.1)
     return 0
 
 
