@@ -62,18 +62,18 @@ Formulation decisions (where the paper leaves room):
   ``current_frac``), rest height <= z <= tube cap - 0.2 mm; T_f in [T_min, T_max].
   After the solve the currents are recomputed with the spline force model the
   plant uses and must respect the limit within 1 %.
-
 * Local minima: the NLP has several (active current limits at different
-  samples); e.g. 2.51 -> 5.07 mm with s = 4 converges to J = 9.8, 11.4, 15.5,
-  20.6 or 27.6 ms depending on the T_f guess. A cold plan therefore scans the
-  nominal (sigma = 0) over T_f (and U_p), then runs IPOPT from ``n_starts`` T_f
-  guesses (the best scanned one times START_FACTORS) and keeps the best
-  converged run; a warm plan runs IPOPT once from the given solution.
-* Implementation: the NLP is built in MX around SX sub-functions (currents of
-  one sample, mapped over the samples; the exact ZOH integrator), which builds
-  in ~0.3 s against ~4 s for an all-SX build, at about twice the evaluation
-  cost; built problems are cached per shape (n_sigma, nominal, kick, q), the
-  transition enters as NLP parameters.
+  samples); e.g. 2.51 -> 5.07 mm with s = 4 ends at J = 9.8, 11.4, 15.5 or
+  20.6 ms depending on the T_f guess. A cold plan therefore scans the nominal
+  (sigma = 0) over T_f (and U_p), then runs IPOPT from ``n_starts`` T_f guesses
+  (the best scanned T_f times START_FACTORS) and keeps the best converged run.
+  A warm plan (``x0`` = a previous result) runs IPOPT once, with the previous
+  primal-dual point when the problem shape matches (typically 1-5 iterations).
+* Implementation: IPOPT solves the lifted (multiple-shooting) form, see
+  :class:`_Problem`; the returned trajectory is re-evaluated in the condensed
+  form with the three last sigma from the exact linear end-condition solve.
+  Problems are built once per shape (n_sigma, nominal, kick, q) and cached;
+  the transition and the weights are NLP parameters.
 
 A solver failure (infeasible, iteration, wall or CPU time limit) gives
 ``PlanResult.success = False`` with IPOPT's status and no trajectory.
@@ -84,7 +84,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -114,6 +114,9 @@ T_REF, L_REF, U_REF = 1e-2, 1e-3, 100.0  # s, m, V: decision-variable scales
 Z_CAP_MARGIN = 2e-4      # m below the tube cap
 CURRENT_CHECK_TOL = 1e-2  # relative slack of the spline-model current check
 OK_STATUSES = ("Solve_Succeeded",)
+WARM_IPOPT = {"warm_start_init_point": "yes", "mu_init": 1e-6, "warm_start_bound_push": 1e-9,
+              "warm_start_bound_frac": 1e-9, "warm_start_slack_bound_frac": 1e-9,
+              "warm_start_slack_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}
 SYMBOLIC = "SX"          # lifted NLP in SX (slower build, faster iterations) or "MX"
 START_FACTORS = (0.3, 1.0, 1.6, 0.5)  # cold starts: T_f of the best scanned nominal times these
 
@@ -146,7 +149,7 @@ def flat_currents_np(xi, forces: MagneticForces, act: MagneticActuator, cf_sign:
 
 
 def flat_currents(xi, forces: MagneticForces, act: MagneticActuator) -> np.ndarray:
-    """Currents (N, n) A of xi (N, 3): the controller's function if present, else the same formula."""
+    """Currents (N, n) A of xi (N, 3): the controller's function if present, else the same."""
     if _controller_flat_currents is not None:
         return np.asarray(_controller_flat_currents(np.atleast_2d(xi), forces, act), dtype=float)
     return flat_currents_np(xi, forces, act)
@@ -195,7 +198,7 @@ def flat_state(x: np.ndarray, act: MagneticActuator, forces: MagneticForces) -> 
 
 @dataclass(frozen=True)
 class KickTable:
-    """Simulated kicks: ``U`` (K,) V, full states (K, n + 4) and xi = T(x) (K, 3) at ``t_kick`` s."""
+    """Simulated kicks: ``U`` (K,) V, states (K, n + 4), xi = T(x) (K, 3) at ``t_kick`` s."""
 
     U: np.ndarray
     states: np.ndarray
@@ -342,14 +345,17 @@ class _Problem:
     SCALE = np.array([1e-3, 1.0, 1e2])  # m, m/s, m/s^2 of the lifted samples
 
     def __init__(self, act: MagneticActuator, forces: MagneticForces, n_sigma: int, nominal: str,
-                 kick: bool, q_min: int, lambda_law: Callable, ipopt: dict, sym: str = "SX"):
+                 kick: bool, q_min: int, lambda_law: Callable, sym: str = "SX"):
         t0 = time.perf_counter()
         self.lay = _Layout(n_sigma, q_min)
         self.n_sigma, self.kick, self.nominal, self.lambda_law = n_sigma, kick, nominal, lambda_law
+        self.shape = (n_sigma, nominal, kick, self.lay.q, sym)
         self._kick_fn = kick_table(act, forces).casadi() if kick else None
         self._build_condensed(act, forces)
-        self._build_lifted(act, forces, ipopt, sym)
+        self._build_lifted(act, forces, sym)
         self.nx = n_sigma + 2
+        self._solvers: dict[tuple, Any] = {}
+        self._derivs: dict | None = None
         self.build_time_s = time.perf_counter() - t0
 
     def _xi0(self, Ut, p):
@@ -374,7 +380,8 @@ class _Problem:
 
         lay, s = self.lay, self.n_sigma
         q = lay.q
-        Tt, Ut, sig, p = ca.MX.sym("Tt"), ca.MX.sym("Ut"), ca.MX.sym("sig", s), ca.MX.sym("p", self.NP)
+        Tt, Ut, sig = ca.MX.sym("Tt"), ca.MX.sym("Ut"), ca.MX.sym("sig", s)
+        p = ca.MX.sym("p", self.NP)
         xc, T, xi0 = ca.vertcat(Tt, sig, Ut), Tt * T_REF, self._xi0(Ut, p)
         zf, cf_sign, w1, w2 = p[3], p[4], p[5], p[6]
         v0 = self._v(T, ca.vertcat(sig, ca.MX.zeros(3)), xi0, zf)
@@ -391,7 +398,7 @@ class _Problem:
         self.probe = ca.Function("probe", [xc, p], [J, ca.mmax(ca.fabs(I)), ca.mmin(z), ca.mmax(z)])
         self.n_cur = I.numel()
 
-    def _build_lifted(self, act, forces, ipopt: dict, sym: str) -> None:
+    def _build_lifted(self, act, forces, sym: str) -> None:
         import casadi as ca
 
         q, s, X = self.lay.q, self.n_sigma, getattr(ca, sym)
@@ -416,10 +423,33 @@ class _Problem:
         else:
             I = cur.map(q + 1)(z.T, dz.T, ddz.T, cf_sign)
         J = w1 * T + w2 * h * ca.sumsqr(I)
-        opts = {"ipopt": {"print_level": 0, "sb": "yes", **ipopt}, "print_time": False}
-        self.solver = ca.nlpsol("kickcatch_plan", "ipopt",
-                                {"x": x, "p": p, "f": J, "g": ca.vertcat(dyn, ca.vec(I))}, opts)
-        self.n_dyn = dyn.numel()
+        self.nlp = ca.Function("nlp", [x, p], [J, ca.vertcat(dyn, ca.vec(I))],
+                               ["x", "p"], ["f", "g"])
+        self.n_dyn, self.n_lifted = dyn.numel(), x.numel()
+
+    def solver(self, ipopt: dict, warm: bool):
+        """(IPOPT solver for these options, seconds spent creating it now).
+
+        The derivative functions are generated once per problem, so another
+        option set (limits, warm start) costs only the solver instance.
+        """
+        import casadi as ca
+
+        key = (tuple(sorted(ipopt.items())), warm)
+        if key in self._solvers:
+            return self._solvers[key], 0.0
+        t0 = time.perf_counter()
+        if self._derivs is None:
+            o = self.nlp
+            self._derivs = {
+                "hess_lag": o.factory("nlp_hess_l", ["x", "p", "lam:f", "lam:g"],
+                                      ["triu:hess:gamma:x:x"], {"gamma": ["f", "g"]}),
+                "jac_g": o.factory("nlp_jac_g", ["x", "p"], ["g", "jac:g:x"]),
+                "grad_f": o.factory("nlp_grad_f", ["x", "p"], ["f", "grad:f:x"])}
+        opts = {"print_level": 0, "sb": "yes", **ipopt, **(WARM_IPOPT if warm else {})}
+        self._solvers[key] = ca.nlpsol("kickcatch_plan", "ipopt", self.nlp,
+                                       {"ipopt": opts, "print_time": False, **self._derivs})
+        return self._solvers[key], time.perf_counter() - t0
 
     # ---------------------------------------------------------------- helpers
     def lift(self, xc: np.ndarray, pvec: np.ndarray) -> np.ndarray:
@@ -455,14 +485,12 @@ class _Problem:
 _PROBLEMS: dict[tuple, _Problem] = {}
 
 
-def _problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law, ipopt, sym):
+def _problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law, sym):
     """(problem, seconds spent building it now: 0 if it was cached)."""
-    key = (act, id(forces), n_sigma, nominal, kick, q_min, lambda_law,
-           tuple(sorted(ipopt.items())), sym)
+    key = (act, id(forces), n_sigma, nominal, kick, q_min, lambda_law, sym)
     if key in _PROBLEMS:
         return _PROBLEMS[key], 0.0
-    _PROBLEMS[key] = prob = _Problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law,
-                                     ipopt, sym)
+    _PROBLEMS[key] = prob = _Problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law, sym)
     return prob, prob.build_time_s
 
 
@@ -483,7 +511,9 @@ class PlanResult:
     ``kick_voltage`` V (None without kick); ``ipopt_time_s`` is the solver's own wall
     time (CasADi's ``t_wall_total``, evaluations included), ``wall_time_s`` the whole
     call (NLP build if not cached, kick simulation, checks); ``iterations`` summed over
-    solves. ``x_opt`` is the scaled decision vector, reusable as ``x0`` (warm start).
+    solves. ``x_opt`` is the scaled decision vector [T_f / T_REF, sigma~, U_p / U_REF];
+    pass the result as ``x0`` to warm start (with ``warm_data``, its lifted
+    primal-dual solution, when the problem shape matches).
     """
 
     success: bool
@@ -499,6 +529,7 @@ class PlanResult:
     x_opt: np.ndarray | None = None
     n_sigma: int = 0
     info: dict = field(default_factory=dict)
+    warm_data: dict | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -554,26 +585,34 @@ def _auto_nominal(req: _Request) -> str:
     return "exp" if (req.kick is not None or moving or from_rest) else "poly"
 
 
-def _warm_vector(prob: _Problem, x0) -> np.ndarray | None:
-    """Scaled start vector from ``x0`` (PlanResult or array); None if it does not fit.
+def _warm_start(prob: _Problem, x0):
+    """(condensed start vector or None, lifted warm-start data or None) from ``x0``.
 
-    A result with another n_sigma passes on its T_f (and U_p) with sigma = 0.
+    ``x0`` is a :class:`PlanResult` or a condensed vector. A result of the same
+    problem shape also passes its lifted primal-dual solution (IPOPT warm start
+    with multipliers); one with another n_sigma passes only T_f (and U_p).
     """
-    if isinstance(x0, PlanResult):
-        if x0.x_opt is not None and len(x0.x_opt) == prob.nx:
-            return np.asarray(x0.x_opt, dtype=float).copy()
-        if not np.isfinite(x0.T_f):
-            return None
-        return np.r_[x0.T_f / T_REF, np.zeros(prob.nx - 2), (x0.kick_voltage or 0.0) / U_REF]
-    x0 = np.asarray(x0, dtype=float).ravel()
-    return x0.copy() if x0.shape == (prob.nx,) else None
+    if not isinstance(x0, PlanResult):
+        x0 = np.asarray(x0, dtype=float).ravel()
+        return (x0.copy() if x0.shape == (prob.nx,) else None), None
+    if x0.x_opt is not None and len(x0.x_opt) == prob.nx:
+        xc = np.asarray(x0.x_opt, dtype=float).copy()
+    elif np.isfinite(x0.T_f):
+        xc = np.r_[x0.T_f / T_REF, np.zeros(prob.nx - 2), 0.0]
+    else:
+        return None, None
+    if prob.kick and x0.kick_voltage:
+        xc[-1] = x0.kick_voltage / U_REF
+    wd = x0.warm_data
+    same = wd is not None and wd["shape"] == prob.shape
+    return xc, (wd if same else None)
 
 
 def _cold_starts(prob: _Problem, pvec, lbx, ubx, lim, n_starts: int) -> list[np.ndarray]:
     """Start vectors for a cold solve: scan the nominal (sigma = 0) over T_f (and U_p).
 
-    ``lim`` = (i_max, z_lo, z_hi). The best scanned point (feasible with the lowest J,
-    else the least infeasible) is the first start; further starts are T_f scaled by
+    ``lim`` = (i_max, z_lo, z_hi). Starts: the best scanned point (feasible with the
+    lowest J, else the least infeasible) with T_f scaled by the first ``n_starts``
     START_FACTORS (the NLP has several local minima, see the module doc).
     """
     i_max, z_lo, z_hi = lim
@@ -614,27 +653,36 @@ def _fail(status, t_start, ipopt_t=0.0, iters=0, build=0.0, kick=None, n_sigma=0
                       time.perf_counter() - t_start, iters, build, None, n_sigma, info or {})
 
 
-def _solve(prob: _Problem, pvec, guess_c, bounds_c, lim):
-    """One IPOPT run from the condensed guess; returns (xc, f, status, iterations, seconds).
+def _solve(prob: _Problem, solver, pvec, guess_c, bounds_c, lim, warm=None):
+    """One IPOPT run; returns (xc, f, status, iterations, seconds, lifted warm data).
 
-    ``bounds_c`` = (lbc, ubc) condensed bounds, ``lim`` = (i_max, z_lo, z_hi).
+    ``guess_c`` condensed start, ``bounds_c`` = (lbc, ubc) condensed bounds,
+    ``lim`` = (i_max, z_lo, z_hi), ``warm`` lifted primal-dual data or None.
     The seconds are the wall time of the solver call (evaluations included).
     """
     i_max, z_lo, z_hi = lim
     lbx, ubx = prob.bounds(*bounds_c, z_lo, z_hi)
     lbg = np.r_[np.zeros(prob.n_dyn), np.full(prob.n_cur, -i_max)]
     ubg = np.r_[np.zeros(prob.n_dyn), np.full(prob.n_cur, i_max)]
-    guess = np.clip(prob.lift(guess_c, pvec), lbx, ubx)
+    args = dict(p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    if warm is not None:
+        args.update(x0=np.clip(warm["x"], lbx, ubx), lam_x0=warm["lam_x"], lam_g0=warm["lam_g"])
+    else:
+        args["x0"] = np.clip(prob.lift(guess_c, pvec), lbx, ubx)
     t0 = time.perf_counter()
     try:
-        sol = prob.solver(x0=guess, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        sol = solver(**args)
     except RuntimeError as exc:
-        st = prob.solver.stats()
-        return None, math.nan, f"solver_error: {exc}", int(st.get("iter_count", 0)), \
-            time.perf_counter() - t0
-    st = prob.solver.stats()
-    return (prob.condense(np.asarray(sol["x"]).ravel()), float(sol["f"]), str(st["return_status"]),
-            int(st.get("iter_count", 0)), time.perf_counter() - t0)
+        st = solver.stats()
+        return (None, math.nan, f"solver_error: {exc}", int(st.get("iter_count", 0)),
+                time.perf_counter() - t0, None)
+    dt = time.perf_counter() - t0
+    st = solver.stats()
+    xl = np.asarray(sol["x"]).ravel()
+    data = {"shape": prob.shape, "x": xl, "lam_x": np.asarray(sol["lam_x"]).ravel(),
+            "lam_g": np.asarray(sol["lam_g"]).ravel()}
+    return (prob.condense(xl), float(sol["f"]), str(st["return_status"]),
+            int(st.get("iter_count", 0)), dt, data)
 
 
 def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
@@ -673,7 +721,7 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
     ipopt = {"max_iter": int(max_iter), "max_wall_time": float(max_wall_s),
              "max_cpu_time": float(max_wall_s), "tol": float(tol)}
     optimise_kick = req.kick == "optimise"
-    prob, build = _problem(act, forces, n_sigma, nominal, optimise_kick, q_min, lambda_law, ipopt,
+    prob, build = _problem(act, forces, n_sigma, nominal, optimise_kick, q_min, lambda_law,
                            symbolic)
     xs, xe = (req.xi_f, req.xi0) if req.reverse else (req.xi0, req.xi_f)
     pvec = np.r_[xs, xe[0], -1.0 if req.reverse else 1.0, w1, w2]
@@ -682,24 +730,28 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
     U_lo, U_hi = (KICK_U_MIN, act.piezo_U_max) if optimise_kick else (0.0, 0.0)
     lbx = np.r_[T_min / T_REF, np.full(n_sigma, -np.inf), U_lo / U_REF]
     ubx = np.r_[T_max / T_REF, np.full(n_sigma, np.inf), U_hi / U_REF]
-    warm = None if x0 is None else _warm_vector(prob, x0)
-    starts = ([np.clip(warm, lbx, ubx)] if warm is not None else
+    warm_c, warm_l = (None, None) if x0 is None else _warm_start(prob, x0)
+    solver, t_make = prob.solver(ipopt, warm=warm_l is not None)
+    build += t_make
+    starts = ([np.clip(warm_c, lbx, ubx)] if warm_c is not None else
               _cold_starts(prob, pvec, lbx, ubx, (i_max, z_lo, z_hi), n_starts))
     best, runs, t_ip, iters = None, [], 0.0, 0
     for k, guess in enumerate(starts):
         if k and time.perf_counter() - t_start - build > max_wall_s:
             break
-        xo, f, status, it, tt = _solve(prob, pvec, guess, (lbx, ubx), (i_max, z_lo, z_hi))
+        xo, f, status, it, tt, data = _solve(prob, solver, pvec, guess, (lbx, ubx),
+                                             (i_max, z_lo, z_hi), warm_l)
         runs.append({"T0": float(guess[0] * T_REF), "status": status, "cost": f, "iterations": it})
         t_ip, iters = t_ip + tt, iters + it
         if status in OK_STATUSES and (best is None or f < best[1]):
-            best = (xo, f, status)
-    info = {"nominal": nominal, "reverse": req.reverse, "q": q, "runs": runs, "warm": warm is not None}
+            best = (xo, f, status, data)
+    info = {"nominal": nominal, "reverse": req.reverse, "q": q, "runs": runs,
+            "warm": warm_c is not None, "warm_multipliers": warm_l is not None}
     kick_used = None if req.kick is None else (float(req.kick) if not optimise_kick else None)
     if best is None:
         info["ipopt_status"] = runs[0]["status"]
         return _fail(runs[0]["status"], t_start, t_ip, iters, build, kick_used, n_sigma, info)
-    xo, f, info["ipopt_status"] = best
+    xo, f, info["ipopt_status"], warm_data = best
     info["cost_nlp"] = f
     if optimise_kick:
         return _polish_kick(act, forces, start, goal, xo, f, info, t_start, t_ip, iters, build,
@@ -707,8 +759,10 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
                                  max_iter=max_iter, T_min=T_min, T_max=T_max, q_min=q_min,
                                  current_frac=current_frac, nominal=nominal, reverse=reverse,
                                  tol=tol, lambda_law=lambda_law, symbolic=symbolic))
-    return _finish(prob, xo, pvec, req, act, forces, i_max, info, t_start, t_ip, iters, build,
-                   kick_used, n_sigma, w1, w2)
+    res = _finish(prob, xo, pvec, req, act, forces, i_max, info, t_start, t_ip, iters, build,
+                  kick_used, n_sigma, w1, w2)
+    res.warm_data = warm_data if res.success else None
+    return res
 
 
 def _polish_kick(act, forces, start, goal, xo, f, info, t_start, t_ip, iters, build, kw):
@@ -743,18 +797,24 @@ def _finish(prob, xo, pvec, req, act, forces, i_max, info, t_start, t_ip, iters,
                        np.max(np.abs(xi[-1] - req.xi_f) / [1e-3, 1.0, 1e3])))
     peak = float(np.max(np.abs(i_pred)))
     int_ii = float(T / prob.lay.q * np.sum(i_pred ** 2))
-    info.update(bc_err_scaled=bc_err, i_peak_a=peak, i_rbf_spline_diff_a=float(np.max(np.abs(I - i_pred))))
+    info.update(bc_err_scaled=bc_err, i_peak_a=peak,
+                i_rbf_spline_diff_a=float(np.max(np.abs(I - i_pred))))
     if peak > i_max * (1 + CURRENT_CHECK_TOL):
         return _fail(f"current_limit_violated_on_spline_model ({peak:.4g} A > {i_max:.4g} A)",
                      t_start, t_ip, iters, build, kick_used, n_sigma, info)
     if bc_err > 1e-6:
         return _fail(f"boundary_conditions_violated ({bc_err:.3g})", t_start, t_ip, iters, build,
                      kick_used, n_sigma, info)
+    z_lo = rest_state(_model(act, forces))[0]
+    if z.min() < z_lo - 1e-9 or z.max() > act.tube_cap - Z_CAP_MARGIN + 1e-9:
+        return _fail(f"height_limit_violated ([{z.min():.4g}, {z.max():.4g}] m)", t_start, t_ip,
+                     iters, build, kick_used, n_sigma, info)
     sigma = (xo[1:1 + n_sigma] * L_REF / T**3).tolist()
     meta = {"start": req.start_label, "goal": req.goal_label, "kick_voltage": kick_used,
             "t_kick": T_KICK if kick_used is not None else 0.0, "cost": J, "T_f": T,
             "int_iTi_A2s": int_ii, "cost_spline": w1 * T + w2 * int_ii, "n_sigma": n_sigma,
-            "sigma_m_per_s3": sigma, "w1": w1, "w2": w2, "i_max_a": i_max, "status": info["ipopt_status"],
+            "sigma_m_per_s3": sigma, "w1": w1, "w2": w2, "i_max_a": i_max,
+            "status": info["ipopt_status"],
             "iterations": iters, "xi0": req.xi0.tolist(), "xi_f": req.xi_f.tolist(), **info}
     if req.x_kick is not None:
         meta["post_kick_state"] = req.x_kick.tolist()
@@ -784,8 +844,9 @@ def _key_py(k):
 
 
 def build_library(setup: str, path: str | Path, n_sigma: int = 4, progress: bool = True,
-                  kick_voltage: float | str | None = "optimise", act: MagneticActuator | None = None,
-                  forces: MagneticForces | None = None, **plan_kw) -> dict:
+                  kick_voltage: float | str | None = "optimise",
+                  act: MagneticActuator | None = None, forces: MagneticForces | None = None,
+                  **plan_kw) -> dict:
     """Plan every transition between the resting positions of ``setup`` and save to ``path`` (.npz).
 
     Upward transitions from rest use ``kick_voltage`` ("optimise", a voltage or None),
@@ -807,7 +868,7 @@ def build_library(setup: str, path: str | Path, n_sigma: int = 4, progress: bool
 
 
 def save_library(path: str | Path, results: dict, setup: str = "") -> None:
-    """One .npz: arrays ``tr<j>_<field>`` and a JSON ``index`` of entries {start, goal, success, ...}."""
+    """One .npz: arrays ``tr<j>_<field>`` and a JSON ``index`` ({start, goal, success, ...})."""
     arrays, index = {}, []
     for j, ((a, b), res) in enumerate(results.items()):
         entry = {"start": _key_json(a), "goal": _key_json(b), "success": res.success,

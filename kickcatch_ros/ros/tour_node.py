@@ -104,6 +104,7 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
         kick = node.p["kick_voltage_v"] if here == "rest" and node.p["kick_voltage_v"] >= 0 \
             else math.nan
         wall0 = time.monotonic()
+        t_begin = node.t[-1] if node.t else 0.0     # plant time when the goal went out
         res = node.move(ex, idx, kick)
         wall = time.monotonic() - wall0
         coil_max = node.dwell(ex, node.p["dwell_s"])
@@ -113,7 +114,7 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
             row.update(kick_voltage_v=res.kick_voltage, t_final_s=res.t_final,
                        current_integral_a2s=res.current_integral, max_current_a=res.max_current,
                        final_error_m=res.final_error, settle_time_s=res.settle_time,
-                       rest_current_max_a=coil_max, wall_s=wall)
+                       rest_current_max_a=coil_max, wall_s=wall, t_begin_s=t_begin)
             row["success"] = (row["success"] and abs(res.final_error) <= node.p["tolerance_m"]
                               and coil_max < 1e-4)
         rows.append(row)
@@ -125,29 +126,33 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
     return rows, ok
 
 
-def plot(node: Tour, out: Path) -> list[Path]:
+def plot(node: Tour, rows: list[dict], out: Path) -> list[Path]:
+    """Position and squared currents of each transition, against time since its goal (Fig. 7 style)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     t, z = np.asarray(node.t), np.asarray(node.z)
     ti, i = np.asarray(node.ti), np.asarray(node.i).reshape(len(node.ti), -1)
-    files = []
-    fig, ax = plt.subplots(figsize=(8, 3.2))
-    ax.plot(t, z * 1e3, lw=0.8)
-    ax.set(xlabel="t / s", ylabel="z / mm", title="proof-mass position (measured)")
-    ax.grid(alpha=0.3)
+    done = [r for r in rows if "t_begin_s" in r]
+    fig, axes = plt.subplots(2, max(len(done), 1), figsize=(3.2 * max(len(done), 1), 5),
+                             squeeze=False, sharey="row")
+    for col, r in enumerate(done):
+        t0, t1 = r["t_begin_s"], r["t_begin_s"] + r["settle_time_s"] + 0.03
+        m, mi = (t >= t0) & (t <= t1), (ti >= t0) & (ti <= t1)
+        axes[0, col].plot((t[m] - t0) * 1e3, z[m] * 1e3, lw=0.8)
+        axes[0, col].set_title(f"{r['transition']}" + (f", kick {r['kick_voltage_v']:.1f} V"
+                                                       if r.get("kick_voltage_v") else ""), fontsize=9)
+        axes[1, col].plot((ti[mi] - t0) * 1e3, (i[mi] ** 2).sum(axis=1) * 1e6, lw=0.8)
+        axes[1, col].set_xlabel("t since the goal / ms")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("z / mm (measured)")
+    axes[1, 0].set_ylabel("Σ i² / mA² (measured)")
     fig.tight_layout()
-    files.append(out / "tour_position.png")
-    fig.savefig(files[-1], dpi=120)
-    fig, ax = plt.subplots(figsize=(8, 3.2))
-    ax.plot(ti, (i ** 2).sum(axis=1) * 1e6, lw=0.8)
-    ax.set(xlabel="t / s", ylabel="Σ i² / mA²", title="sum of squared coil currents (measured)")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    files.append(out / "tour_currents.png")
-    fig.savefig(files[-1], dpi=120)
-    plt.close("all")
-    return files
+    path = out / "tour.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
 
 
 def _run(node: Tour) -> int:
@@ -162,7 +167,7 @@ def _run(node: Tour) -> int:
     if node.p["out_dir"]:
         out = Path(node.p["out_dir"])
         out.mkdir(parents=True, exist_ok=True)
-        files = plot(node, out)
+        files = plot(node, rows, out)
         (out / "tour.json").write_text(json.dumps({"transitions": rows, "success": ok,
                                                    "plots": [str(f) for f in files]}, indent=2))
     print(json.dumps({"transitions": rows, "success": ok}), flush=True)
