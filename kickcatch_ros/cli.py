@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kickcatch", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    from kickcatch_ros.sphere.cli import add_subcommands as add_sphere
+    add_sphere(sub)
 
     run = sub.add_parser("run", help="run a node executable of kickcatch_ros (like ros2 run)")
     run.add_argument("executable")

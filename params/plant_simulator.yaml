@@ -16,7 +16,7 @@ plant_simulator:
     cmd_timeout_s: 0.01               # watchdog: no valid coil command for this long (plant time) -> 0 V
     stale_command_s: 0.005            # a command stamped older than this (realtime) is rejected
     lockstep:
-      handshake_timeout_s: 0.2        # wall time to wait for the command of a sample, then it is lost
+      handshake_timeout_s: 1.0        # wall s to wait for a sample's command, then it is lost (generous: a loaded machine stalls)
       wait_for_first_command: true    # hold t = 0 until the first command arrives (PX4 SITL style)
     sensors:
       position_noise_m: 2.0e-6        # 1-sigma, Gaussian (an optical/Hall position sensor, ~um class)

@@ -37,7 +37,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("stale_command_s", "float", "s, oldest accepted command stamp (realtime)", 1e-4,
               10.0, default=0.005),
     ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command",
-              1e-3, 60.0, default=0.2),
+              1e-3, 60.0, default=1.0),
     ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
               default=True),
     ParamSpec("sensors.position_noise_m", "float", "m, 1-sigma position noise", 0.0, 1e-3,
@@ -153,6 +153,8 @@ class MagneticPlant:
         self.stats = CommandStats()
         self._stable = None
         self.reset_to(settings["initial_state"])
+        # compile (or load the cached) stepper now, not in the first sample of a run
+        self.stepper.step(0.0, self.x, np.zeros(act.n_coils), None)
 
     # ----------------------------------------------------------------- reset
     def stable_equilibria(self) -> list[float]:
