@@ -34,7 +34,7 @@ from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, ControllerSetti
                                                MagneticController)
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
-from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
+from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time, trajectory_from_msg
 from kickcatch_ros.ros.plant_node import QOS, TOPICS
@@ -91,9 +91,7 @@ class MagneticControllerNode(Node):
         defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
         flat = rosparams.declare(self, SPECS, defaults)
         flat |= rosparams.declare(self, CONTROLLER_SPECS, defaults)
-        flat |= rosparams.declare(self, ACTUATOR_SPECS, defaults)
-        for name in flat["magnetic.setups.names"]:
-            flat |= rosparams.declare(self, setup_specs(name), defaults)
+        flat |= rosparams.declare_magnetic(self, defaults)
         self.p = flat
         self.act = from_flat(flat, flat["setup"])
         self.forces = load_forces(self.act)

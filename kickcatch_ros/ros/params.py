@@ -61,3 +61,12 @@ def declare(node: Node, specs: Iterable[ParamSpec], defaults: dict[str, Any],
 def file_defaults(node_name: str, names: Iterable[str]) -> dict[str, Any]:
     """Flat defaults for ``node_name`` from the project's parameter files."""
     return load_params(default_files(names), node_name)
+
+
+def declare_magnetic(node: Node, defaults: dict[str, Any]) -> dict[str, Any]:
+    """Declare the magnetic actuator's parameters (Tables 1-3, every Table 2 setup)."""
+    from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, setup_specs
+    flat = declare(node, ACTUATOR_SPECS, defaults)
+    for name in flat["magnetic.setups.names"]:
+        flat |= declare(node, setup_specs(name), defaults)
+    return flat

@@ -13,7 +13,7 @@ from rclpy.node import Node
 
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
-from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
+from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import trajectory_to_msg
 from kickcatch_ros.ros.runner import run_node
@@ -39,9 +39,7 @@ class TrajectoryPlanner(Node):
         super().__init__("trajectory_planner", **kwargs)
         defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
         flat = rosparams.declare(self, SPECS, defaults)
-        flat |= rosparams.declare(self, ACTUATOR_SPECS, defaults)
-        for name in flat["magnetic.setups.names"]:
-            flat |= rosparams.declare(self, setup_specs(name), defaults)
+        flat |= rosparams.declare_magnetic(self, defaults)
         self.p = flat
         self.act = from_flat(flat, flat["setup"])
         self.forces = load_forces(self.act)

@@ -29,7 +29,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from kickcatch_ros.magnetic.forces import load_forces
-from kickcatch_ros.magnetic.params import ACTUATOR_SPECS, from_flat, setup_specs
+from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
@@ -55,9 +55,7 @@ class PlantSimulator(Node):
         super().__init__("plant_simulator", **node_kwargs)
         defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
         flat = rosparams.declare(self, PLANT_SPECS, defaults, read_only=True)
-        flat |= rosparams.declare(self, ACTUATOR_SPECS, defaults)
-        for name in flat["magnetic.setups.names"]:
-            flat |= rosparams.declare(self, setup_specs(name), defaults)
+        flat |= rosparams.declare_magnetic(self, defaults)
         self.settings = PlantSettings.from_flat(flat)
         act = from_flat(flat, self.settings["setup"])
         self.plant = MagneticPlant(act, load_forces(act), self.settings)
