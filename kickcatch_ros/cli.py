@@ -5,6 +5,9 @@
     kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
     kickcatch launch magnetic [--lockstep]   the magnetic graph, a process per node
     kickcatch demo                           the main job (see README)
+    kickcatch experiment kick-sweep|kick-mismatch|sigma-sweep [--json]   Figs. 7-10
+    kickcatch sphere pull-in|kick|optimise-pulses|offsets|width-curve|primitives [--json]
+    kickcatch bag record|play|info|export|plot   rosbag2 (MCAP) bags
 
 With ``--json`` a command's last stdout line is one JSON object.
 Heavy modules are imported inside each command so ``--help`` stays fast.
@@ -130,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="directory for the summary JSON")
     demo.add_argument("--json", action="store_true", help="last line: one JSON object")
     demo.set_defaults(func=cmd_demo)
+    from kickcatch_ros.bag.cli import add_subcommands as add_bag
+    add_bag(sub)
+    from kickcatch_ros.magnetic.experiments_cli import add_subcommands as add_experiments
+    add_experiments(sub)
     return parser
 
 

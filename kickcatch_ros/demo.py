@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import signal
 import time
 from pathlib import Path
 
@@ -42,11 +45,20 @@ def run_tour(args: argparse.Namespace) -> int:
     tour_args = node_args("magnetic", "tour.yaml", env, overrides=[
         f"use_sim_time:={'true' if lockstep else 'false'}", f"out_dir:={out.resolve()}"]
         + ([f"kick_voltage_v:={float(args.kick_voltage)}"] if args.kick_voltage is not None else []))
+    bag = (out / "bag").resolve()
+    if bag.exists():
+        shutil.rmtree(bag)
     with Graph(env, echo=not args.quiet) as graph:
+        # the recorder first: DDS discovery takes up to ~2 s here, and it must not miss sample 0
+        recorder = graph.start("recorder", "recorder", ["--ros-args", "-p", f"output:={bag}",
+                                                        "-p", f"use_sim_time:={str(lockstep).lower()}"])
+        time.sleep(2.0)
         start_graph(graph, "magnetic", lockstep)
         tour = graph.start("tour", "tour", tour_args)
         try:
             rc = graph.wait(tour, timeout=1800)
+            os.killpg(recorder.proc.pid, signal.SIGINT)   # closes the bag completely
+            graph.wait(recorder, timeout=60)
         except LaunchError as exc:
             print(f"error: {exc}")
             return 1
@@ -61,6 +73,8 @@ def run_tour(args: argparse.Namespace) -> int:
     print("\n== kick-and-catch tour (measured by the tour client over DDS)")
     print(tour_table(doc["transitions"]))
     print(f"  plots: {', '.join(doc['plots'])}\n  summary: {summary}")
+    print(f"  bag (rosbag2, MCAP): {bag}  -> kickcatch bag info {bag}")
+    doc["bag"] = str(bag)
     print(f"  wall time {doc['wall_time_s']:.1f} s; {'all transitions succeeded' if doc['success'] else 'FAILED'}")
     if args.json:
         print(json.dumps(doc))

@@ -97,7 +97,7 @@ class Graph:
                     print(f"[{node.name}] {line}", file=self._out, flush=True)
 
     def wait(self, node: Node, timeout: float | None = None) -> int:
-        """Wait for ``node`` to exit; raise LaunchError if another node dies first."""
+        """Wait for ``node`` to exit; raise LaunchError if another node fails first."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             rc = node.proc.poll()
@@ -105,7 +105,7 @@ class Graph:
                 time.sleep(0.05)  # let the pump thread drain the last lines
                 return rc
             for other in self.nodes:
-                if other is not node and other.proc.poll() is not None:
+                if other is not node and other.proc.poll() not in (None, 0):
                     raise LaunchError(f"node '{other.name}' exited with {other.proc.returncode}")
             if deadline is not None and time.monotonic() > deadline:
                 raise LaunchError(f"node '{node.name}' did not finish within {timeout} s")

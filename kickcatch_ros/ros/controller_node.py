@@ -237,7 +237,7 @@ class MagneticControllerNode(Node):
         result.final_position, result.final_error = z_final, z_final - goal_z
         result.t_final, result.kick_voltage = traj.T_f, move.kick_voltage
         t_end = move.t_end if math.isfinite(move.t_end) else self._last_ns * 1e-9
-        result.settle_time = t_end - t_start
+        result.settle_time, result.end_time = t_end - t_start, t_end
         result.current_integral, result.max_current = move.i2, move.i_max
         result.success = outcome == "settled"
         result.message = outcome

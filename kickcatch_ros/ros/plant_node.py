@@ -35,7 +35,9 @@ from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
 from kickcatch_ros.ros.runner import run_node, spin
 
-QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# keep last 100: 50 ms of history at 2 kHz, so a subscriber starved of CPU for a moment
+# (a recorder on a loaded machine) still gets every sample
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 POLL_S = 0.002  # lock-step wait granularity, wall s
 PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
 TOPICS = {

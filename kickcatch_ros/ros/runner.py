@@ -20,7 +20,11 @@ def spin(node: Node, executor=None) -> int:
     ex = executor or SingleThreadedExecutor()
     ex.add_node(node)
     while rclpy.ok(context=node.context):
-        ex.spin_once(timeout_sec=0.1)
+        try:
+            ex.spin_once(timeout_sec=0.1)
+        except Exception:  # a callback racing the shutdown publishes on a dead context
+            if rclpy.ok(context=node.context):
+                raise
     return 0
 
 

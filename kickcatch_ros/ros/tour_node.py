@@ -73,19 +73,15 @@ class Tour(Node):
         ex.spin_until_future_complete(res, timeout_sec=self.p["timeout_s"])
         return None if res.result() is None else res.result().result
 
-    def dwell(self, ex, seconds: float) -> float:
-        """Watch ``seconds`` of plant time; return max |i| (A) over its second half.
-
-        The first half lets samples from before the switch-off, still queued when
-        the result arrived, pass.
-        """
-        if not self.ti:
-            return math.nan
-        t_end = self.ti[-1] + seconds
-        while rclpy.ok() and (not self.ti or self.ti[-1] < t_end):
+    def dwell(self, ex, t_off: float, seconds: float) -> float:
+        """Max |i| (A) measured from one sample after the switch-off at ``t_off`` (s, plant
+        time) for ``seconds``; waits until those samples have arrived."""
+        end = time.monotonic() + 60.0
+        while rclpy.ok() and (not self.ti or self.ti[-1] < t_off + seconds) \
+                and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.1)
-        ti, i = np.asarray(self.ti), np.asarray(self.i)
-        tail = i[ti >= t_end - seconds / 2]
+        ti, i = np.asarray(self.ti), np.asarray(self.i).reshape(len(self.ti), -1)
+        tail = i[(ti > t_off + 1e-4) & (ti <= t_off + seconds)]
         return float(np.max(np.abs(tail))) if tail.size else math.nan
 
 
@@ -104,17 +100,17 @@ def run(node: Tour, ex) -> tuple[list[dict], bool]:
         kick = node.p["kick_voltage_v"] if here == "rest" and node.p["kick_voltage_v"] >= 0 \
             else math.nan
         wall0 = time.monotonic()
-        t_begin = node.t[-1] if node.t else 0.0     # plant time when the goal went out
         res = node.move(ex, idx, kick)
         wall = time.monotonic() - wall0
-        coil_max = node.dwell(ex, node.p["dwell_s"])
+        coil_max = node.dwell(ex, res.end_time, node.p["dwell_s"]) if res else math.nan
         row = {"transition": f"{here} -> {goal}", "success": bool(res and res.success),
                "message": res.message if res else "rejected or timed out"}
         if res is not None:
             row.update(kick_voltage_v=res.kick_voltage, t_final_s=res.t_final,
                        current_integral_a2s=res.current_integral, max_current_a=res.max_current,
                        final_error_m=res.final_error, settle_time_s=res.settle_time,
-                       rest_current_max_a=coil_max, wall_s=wall, t_begin_s=t_begin)
+                       rest_current_max_a=coil_max, wall_s=wall,
+                       t_begin_s=res.end_time - res.settle_time)
             row["success"] = (row["success"] and abs(res.final_error) <= node.p["tolerance_m"]
                               and coil_max < 1e-4)
         rows.append(row)

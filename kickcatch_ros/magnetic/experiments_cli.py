@@ -1,0 +1,262 @@
+"""``kickcatch experiment ...``: the Section 3.2 simulation study (Figs. 7-10), in-process.
+
+    kickcatch experiment kick-sweep    [--target M ...] [--voltages V ...]       Fig. 7
+    kickcatch experiment kick-mismatch [--planned-voltage 50] [--applied V ...]  Fig. 8
+    kickcatch experiment sigma-sweep   [--n-sigma S ...] [--transitions A:B ...] Figs. 9, 10
+
+Plans with the CasADi/IPOPT planner and runs every plan through the plant and the
+controller in one process (the ROS graph's core and parameter files, no middleware).
+Heights in m, voltages in V, times on the command line in ms. Each command prints a
+table and writes PNG plots into ``--out`` (default out/experiments); with ``--json`` the
+last stdout line is one JSON object (its keys: the docstrings of
+kickcatch_ros.magnetic.experiments.kick_sweep / kick_mismatch / sigma_sweep). Progress
+goes to stderr. IPOPT solves take seconds each: a full sigma sweep takes minutes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+
+def _setup_name(value: str) -> str:
+    return f"setup{value}" if value.isdigit() else value
+
+
+def _num(v, scale=1.0, fmt="{:.3f}"):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
+        else fmt.format(v * scale)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    cells = [header] + rows
+    w = [max(len(c[i]) for c in cells) for i in range(len(header))]
+    line = lambda c: "  ".join(s.rjust(n) for s, n in zip(c, w))  # noqa: E731
+    return "\n".join([line(header), line(["-" * n for n in w])] + [line(c) for c in rows])
+
+
+def _context(args):
+    from kickcatch_ros.magnetic.experiments import make_context
+
+    over = {"seed": args.seed} if args.seed is not None else {}
+    return make_context(_setup_name(args.setup), n_starts=args.n_starts,
+                        max_wall_s=args.max_wall_s, q_min=args.q_min, plant_overrides=over,
+                        progress=not args.quiet)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--setup", default="1", help="Table 2 setup: 1..4 or setupN (default 1)")
+    p.add_argument("--out", default="out/experiments", help="directory for the PNG plots")
+    p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
+    p.add_argument("--n-starts", type=int, default=3,
+                   help="planner cold starts per plan (default 3)")
+    p.add_argument("--t-guesses-ms", type=float, nargs="*", default=[4.0, 8.0, 16.0],
+                   help="extra single IPOPT runs from these T_f guesses, ms (default 4 8 16; "
+                        "none: give the option without values)")
+    p.add_argument("--no-continuation", action="store_true",
+                   help="do not restart plans from the neighbouring solutions")
+    p.add_argument("--max-wall-s", type=float, default=None,
+                   help="s wall per IPOPT run (default: trajectory_planner.yaml, at most 10)")
+    p.add_argument("--q-min", type=int, default=None,
+                   help="minimum planner sample intervals (default: the planner's, 80)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="plant seed of sensor noise and kick scatter (default: plant_simulator.yaml)")
+    p.add_argument("--hold-after-ms", type=float, default=20.0,
+                   help="ms of coils off watched after each switch-off (default 20)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def _emit(args, out: dict) -> int:
+    if out.get("plots"):
+        print("plots: " + ", ".join(out["plots"]))
+    print(f"wall time {out['wall_time_s']:.1f} s")
+    if args.json:
+        print(json.dumps(out, allow_nan=False))
+    return 0
+
+
+# ------------------------------------------------------------------ kick-sweep
+def cmd_kick_sweep(args) -> int:
+    from kickcatch_ros.magnetic.experiments import kick_sweep
+
+    ctx = _context(args)
+    if args.kick_scatter is not None:
+        ctx.plant_flat["kick.scatter_rel"] = args.kick_scatter
+    out = kick_sweep(ctx, args.target, args.voltages, n_sigma=args.n_sigma,
+                     t_guesses=[t * 1e-3 for t in args.t_guesses_ms],
+                     continuation=not args.no_continuation, hold_after=args.hold_after_ms * 1e-3,
+                     out_dir=args.out)
+    for tg in out["targets"]:
+        print(f"Fig. 7: rest -> {tg['target_m'] * 1e3:.4f} mm, s = {out['n_sigma']}, kick scatter "
+              f"{out['kick_scatter_rel']:g} (seed {out['seed']})")
+        rows = [[_num(r["kick_voltage_v"], fmt="{:g}"), "yes" if r["plan_success"] else "NO",
+                 _num(r["T_f_s"], 1e3, "{:.2f}"), _num(r["transition_time_s"], 1e3, "{:.2f}"),
+                 _num(r["cost"], 1e3, "{:.3f}"), _num(r["planned_int_iTi_A2s"], 1, "{:.3e}"),
+                 _num(r["int_iTi_A2s"], 1, "{:.3e}"), _num(r["max_abs_i_A"], 1e3, "{:.1f}"),
+                 _num(r["final_error_m"], 1e6, "{:.2f}"), _num(r["settle_time_s"], 1e3, "{:.1f}"),
+                 _num(r["max_track_error_m"], 1e6, "{:.0f}"), "yes" if r["success"] else "NO",
+                 r["plan_source"] if r["plan_success"] else r["plan_status"][:40]]
+                for r in tg["runs"]]
+        print(_table(["U_p V", "plan", "T_f ms", "t_tr ms", "J ms", "plan ∫iᵀi A²s",
+                      "run ∫iᵀi A²s", "max|i| mA", "error µm", "settle ms", "track µm", "ok",
+                      "plan source / status"], rows))
+        s = tg["summary"]
+        pct = lambda v: "-" if v is None else f"{v * 100:+.0f} %"  # noqa: E731
+        print(f"  no kick -> {s['full_kick_voltage_v']} V (highest that succeeded): ∫iᵀi "
+              f"{pct(s['int_iTi_change_full'])} (planned {pct(s['planned_int_iTi_change_full'])}), "
+              f"transition time {pct(s['time_change_full'])}; best ∫iᵀi "
+              f"{pct(s['int_iTi_change_best'])} at {s['best_int_iTi_voltage_v']} V, best time "
+              f"{pct(s['time_change_best'])}; failed: {s['failed_voltages_v']}")
+    print("paper: ∫iᵀi −87 % (2.5 mm), −82 % (5 mm) from 0 to 100 V; time up to −32 %, −11 %")
+    return _emit(args, out)
+
+
+# --------------------------------------------------------------- kick-mismatch
+def cmd_kick_mismatch(args) -> int:
+    from kickcatch_ros.magnetic.experiments import kick_mismatch
+
+    ctx = _context(args)
+    out = kick_mismatch(ctx, args.target, args.planned_voltage, args.applied,
+                        n_sigma=args.n_sigma, t_guesses=[t * 1e-3 for t in args.t_guesses_ms],
+                        kick_scatter=None if args.kick_scatter < 0 else args.kick_scatter,
+                        hold_after=args.hold_after_ms * 1e-3, out_dir=args.out)
+    p = out["plan"]
+    print(f"Fig. 8: plan rest -> {out['target_m'] * 1e3:.4f} mm for {out['planned_voltage_v']:g} V: "
+          f"{'ok' if p['plan_success'] else 'FAILED ' + p['plan_status']}, T_f "
+          f"{_num(p['T_f_s'], 1e3, '{:.2f}')} ms ({p['plan_source']}); kick scatter "
+          f"{out['kick_scatter_rel']:g}; settle tolerance {out['settle_tol_m'] * 1e6:g} µm")
+    rows = []
+    for r in out["runs"]:
+        fr = r["error_at_fraction_m"]
+        rows.append([f"{r['applied_voltage_v']:g}", _num(r["initial_error_m"], 1e6, "{:.1f}"),
+                     _num(r["initial_speed_error_m_per_s"], 1, "{:+.3f}"),
+                     _num(r["max_track_error_m"], 1e6, "{:.0f}"),
+                     *[_num(fr[k], 1e6, "{:.1f}") for k in ("0.25", "0.5", "0.75", "1.0")],
+                     _num(r["t_within_tol_s"], 1e3, "{:.1f}"),
+                     _num(r["final_error_m"], 1e6, "{:.2f}"),
+                     _num(r["settle_time_s"], 1e3, "{:.1f}"),
+                     "yes" if r["converged"] else "NO"])
+    print(_table(["U_p V", "e0 µm", "ė0 m/s", "max|e| µm", "|e| T/4", "T/2", "3T/4", "T_f",
+                  "in tol from ms", "final µm", "settle ms", "converged"], rows))
+    print(f"all converged: {out['all_converged']}")
+    return _emit(args, out)
+
+
+# ----------------------------------------------------------------- sigma-sweep
+def _transition(s: str):
+    """'rest:0' -> ('rest', index 0); heights may be given in m instead of indices."""
+    parts = s.split(":")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected START:GOAL, got '{s}'")
+
+    def one(p):
+        p = p.strip()
+        if p == "rest":
+            return "rest"
+        return ("index", int(p)) if p.isdigit() else float(p)
+    return one(parts[0]), one(parts[1])
+
+
+def cmd_sigma_sweep(args) -> int:
+    from kickcatch_ros.magnetic.experiments import sigma_sweep
+
+    ctx = _context(args)
+    trans = None
+    if args.transitions:
+        res = lambda p: ctx.stable[p[1]] if isinstance(p, tuple) else p  # noqa: E731
+        trans = [(res(a), res(b)) for a, b in args.transitions]
+    out = sigma_sweep(ctx, args.n_sigma, transitions=trans, polynomial=not args.no_polynomial,
+                      run=not args.no_run, fig10=args.fig10,
+                      t_guesses=[t * 1e-3 for t in args.t_guesses_ms],
+                      continuation=not args.no_continuation,
+                      hold_after=args.hold_after_ms * 1e-3, out_dir=args.out)
+    lab = lambda z: z if z == "rest" else f"{z * 1e3:.3f}"  # noqa: E731
+    print("Fig. 9: tour " + " | ".join(f"{lab(a)} -> {lab(b)}" for a, b in out["transitions"])
+          + " (no kick)")
+    ents = ([out["polynomial"]] if out["polynomial"] else []) + out["sweep"]
+    rows = [["poly" if e["kind"] == "polynomial" else str(e["n_sigma"]),
+             _num(e["cost"], 1e3, "{:.3f}"),
+             _num(out["cost_ratio_to_polynomial"].get(str(e["n_sigma"]))
+                  if e["kind"] == "sigma" else (1.0 if e["cost"] else None), 1, "{:.3f}"),
+             _num(e["T_f_total_s"], 1e3, "{:.2f}"), _num(e["planned_int_iTi_A2s"], 1, "{:.3e}"),
+             _num(e["executed_int_iTi_A2s"], 1, "{:.3e}"),
+             _num(e["executed_int_iTi_plan_window_A2s"], 1, "{:.3e}"),
+             "yes" if e["all_success"] else "NO"] for e in ents]
+    print(_table(["s", "J ms", "J / J_poly", "ΣT_f ms", "plan ∫iᵀi A²s", "run ∫iᵀi A²s",
+                  "run ∫iᵀi [0,T_f]", "ok"], rows))
+    for e in ents:
+        bad = [f"{lab(r['start'])} -> {lab(r['goal'])}: {r['plan_status']}"
+               for r in e["transitions"] if not r.get("success", r["plan_success"])]
+        if bad:
+            print(f"  s = {e['n_sigma']}: failed " + "; ".join(bad))
+    print(f"best s: {out['best_n_sigma']}; paper: s = 1 costs more than the polynomial, s > 1 "
+          "less, oscillating / slightly rising above 10")
+    return _emit(args, out)
+
+
+# --------------------------------------------------------------------- parser
+def add_subcommands(subparsers) -> argparse.ArgumentParser:
+    """Add ``experiment {kick-sweep, kick-mismatch, sigma-sweep}`` to ``subparsers``."""
+    exp = subparsers.add_parser("experiment", help="Section 3.2 simulation study (Figs. 7-10)",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = exp.add_subparsers(dest="experiment", required=True)
+
+    ks = sub.add_parser("kick-sweep", help="Fig. 7: fixed kick per voltage, rest -> target",
+                        description="Fig. 7. JSON keys: see kickcatch_ros.magnetic.experiments."
+                                    "kick_sweep (targets[].runs[], targets[].summary).")
+    _common(ks)
+    ks.add_argument("--target", type=float, nargs="+", default=None, metavar="M",
+                    help="target height(s) in m (default: every stable equilibrium)")
+    ks.add_argument("--voltages", type=float, nargs="+", default=[0, 10, 20, 30, 50, 100],
+                    metavar="V", help="kick voltages, 0 = no kick (default 0 10 20 30 50 100)")
+    ks.add_argument("--n-sigma", type=int, default=4, help="sigma parameters (paper: 4)")
+    ks.add_argument("--kick-scatter", type=float, default=None,
+                    help="relative kick scatter (default: plant_simulator.yaml, 0.02)")
+    ks.set_defaults(func=cmd_kick_sweep)
+
+    km = sub.add_parser("kick-mismatch", help="Fig. 8: one plan, other kick voltages applied",
+                        description="Fig. 8. JSON keys: see kickcatch_ros.magnetic.experiments."
+                                    "kick_mismatch (plan, runs[], all_converged).")
+    _common(km)
+    km.add_argument("--target", type=float, default=None, metavar="M",
+                    help="target height in m (default: the highest stable equilibrium)")
+    km.add_argument("--planned-voltage", type=float, default=50.0,
+                    help="kick voltage of the plan, V (paper: 50)")
+    km.add_argument("--applied", type=float, nargs="+", default=[40, 45, 50, 55, 60],
+                    metavar="V", help="voltages fired (the planned one is always added)")
+    km.add_argument("--n-sigma", type=int, default=4)
+    km.add_argument("--kick-scatter", type=float, default=0.0,
+                    help="relative kick scatter on top (default 0; negative: the plant's 0.02)")
+    km.set_defaults(func=cmd_kick_mismatch)
+
+    ss = sub.add_parser("sigma-sweep", help="Figs. 9, 10: tour cost over s, and the polynomial",
+                        description="Figs. 9, 10. JSON keys: see kickcatch_ros.magnetic."
+                                    "experiments.sigma_sweep (polynomial, sweep[], "
+                                    "cost_ratio_to_polynomial).")
+    _common(ss)
+    ss.add_argument("--n-sigma", type=int, nargs="+", default=[1, 2, 4, 10, 20], metavar="S",
+                    help="numbers of sigma parameters (default 1 2 4 10 20)")
+    ss.add_argument("--transitions", type=_transition, nargs="+", default=None,
+                    metavar="A:B", help="transitions, 'rest' or a stable-equilibrium index "
+                                        "(0 = lowest) or a height in m, e.g. rest:0 0:1 "
+                                        "(default: every transition, as one tour)")
+    ss.add_argument("--no-polynomial", action="store_true", help="skip the polynomial baseline")
+    ss.add_argument("--no-run", action="store_true",
+                    help="plan only, do not run the plans through plant and controller")
+    ss.add_argument("--fig10", type=int, nargs="*", default=[2, 20], metavar="S",
+                    help="s values shown in Fig. 10 next to the polynomial (default 2 20)")
+    ss.set_defaults(func=cmd_sigma_sweep)
+    return exp
+
+
+def main(argv=None) -> int:
+    """Standalone entry (``python -m kickcatch_ros.magnetic.experiments_cli experiment ...``)."""
+    parser = argparse.ArgumentParser(prog="kickcatch")
+    add_subcommands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

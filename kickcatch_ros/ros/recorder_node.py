@@ -1,0 +1,306 @@
+"""Recorder node: the graph's topics into a rosbag2 bag (MCAP), like ``ros2 bag record``.
+
+It subscribes with ``raw=True``, so the serialized bytes go into the bag
+unchanged, to a list of topics or to every topic the graph shows (searched
+every ``discovery_period_s``; hidden topics are left out). A topic is
+subscribed as soon as it appears, even if only a subscriber names it yet
+(the plant's command topic), so the first commands are not missed. The
+subscription matches the publishers' QoS (reliable only if all publishers
+are, as rosbag2 does) with a deep keep-last queue, and is made best effort
+if a best-effort publisher appears later.
+
+Record time: ROS (wall) time at arrival, or with ``use_sim_time`` the last
+/clock value received; as in rosbag2, nothing is written before the first
+/clock (those messages are counted as received, not written). The bag is
+written by :class:`kickcatch_ros.bag.BagWriter`; SIGINT/SIGTERM close it
+completely, and after SIGKILL every closed split and every finished chunk of
+the open one is on disk (chunks are ended every ``chunk_flush_period_s``).
+On close it logs, and prints as one JSON line, the per-topic counters.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import signal
+import struct
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+
+from kickcatch_ros.bag import qos as bagqos
+from kickcatch_ros.bag.schemas import SchemaError
+from kickcatch_ros.bag.writer import BagWriter
+from kickcatch_ros.ros.params import declare
+from kickcatch_ros.settings import ParamSpec
+
+SPECS = (
+    ParamSpec("output", "str", "bag directory to create ('' = rosbag2_<date-time> here)",
+              default=""),
+    ParamSpec("topics", "str", "comma-separated topics to record ('' = every topic)",
+              default=""),
+    ParamSpec("exclude", "str", "comma-separated topics never recorded", default=""),
+    ParamSpec("discovery_period_s", "float", "s wall, how often the graph is searched",
+              0.01, 60.0, default=0.1),
+    ParamSpec("max_bag_size_bytes", "int", "bytes, split when a file reaches this (0 = never)",
+              0, 2**62, default=0),
+    ParamSpec("max_bag_duration_s", "float",
+              "s record time, split when a file spans this (0 = never)", 0.0, 1e9, default=0.0),
+    ParamSpec("chunk_size_bytes", "int", "bytes, uncompressed MCAP chunk size", 512, 2**30,
+              default=256 * 1024),
+    ParamSpec("chunk_flush_period_s", "float",
+              "s wall, end the open chunk at least this often (0 = only when full)",
+              0.0, 3600.0, default=0.5),
+    ParamSpec("compression", "str", "MCAP chunk compression", choices=("zstd", "lz4", "none"),
+              default="zstd"),
+    ParamSpec("qos_depth", "int", "keep-last depth of the recording subscriptions", 1, 1_000_000,
+              default=1000),
+    ParamSpec("max_duration_s", "float", "s wall, stop after this long (0 = until a signal)",
+              0.0, 1e9, default=0.0),
+    ParamSpec("executor", "str", "rclpy executor", choices=("events", "default"),
+              default="events"),
+)
+
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE,
+               "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
+
+
+def _names(csv: str) -> set[str]:
+    return {n if n.startswith("/") else "/" + n for n in (s.strip() for s in csv.split(",")) if n}
+
+
+def message_class(type_name: str):
+    """'pkg/msg/Type' -> the generated Python class."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def qos_dict(p: QoSProfile) -> dict:
+    """rclpy QoSProfile (e.g. of a discovered publisher) -> rosbag2 v9 profile dict."""
+    return bagqos.profile(
+        history=bagqos.policy_name(bagqos.HISTORY, int(p.history)), depth=p.depth,
+        reliability=bagqos.policy_name(bagqos.RELIABILITY, int(p.reliability)),
+        durability=bagqos.policy_name(bagqos.DURABILITY, int(p.durability)),
+        deadline_ns=p.deadline.nanoseconds, lifespan_ns=p.lifespan.nanoseconds,
+        liveliness=bagqos.policy_name(bagqos.LIVELINESS, int(p.liveliness)),
+        lease_ns=p.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions)
+
+
+def qos_profile(d: dict) -> QoSProfile:
+    """rosbag2 profile dict (a request) -> rclpy QoSProfile."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=d["depth"],
+                      reliability=_RELIABILITY[d["reliability"]],
+                      durability=_DURABILITY[d["durability"]],
+                      liveliness=LivelinessPolicy.SYSTEM_DEFAULT)
+
+
+def clock_ns(data: bytes) -> int:
+    """Time of a serialized rosgraph_msgs/Clock (CDR: 4-byte header, int32 sec, uint32 ns)."""
+    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def default_output() -> str:
+    return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+class Recorder(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        self.p = declare(self, SPECS, {})
+        self.sim = bool(self.get_parameter("use_sim_time").value)
+        self.wanted = _names(self.p["topics"])
+        self.excluded = _names(self.p["exclude"])
+        self.writer = BagWriter(
+            Path(self.p["output"] or default_output()),
+            max_bytes=self.p["max_bag_size_bytes"],
+            max_duration_ns=round(self.p["max_bag_duration_s"] * 1e9),
+            chunk_size=self.p["chunk_size_bytes"], compression=self.p["compression"],
+            custom_data={"kickcatch_ros.recorder": "sim time" if self.sim else "ros time"})
+        self.subs: dict[str, object] = {}
+        self.requests: dict[str, dict] = {}
+        self.matched: set[str] = set()
+        self.skipped: dict[str, int] = {}     # received before the first /clock
+        self.ignored: set[str] = set()
+        self._clock: int | None = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.sim:
+            self._clock_sub = self.create_subscription(
+                message_class("rosgraph_msgs/msg/Clock"), "/clock", self._on_clock,
+                qos_profile(bagqos.profile(depth=self.p["qos_depth"])), raw=True)
+        self.create_timer(self.p["discovery_period_s"], self.discover, clock=steady)
+        if self.p["chunk_flush_period_s"] > 0:
+            self.create_timer(self.p["chunk_flush_period_s"], self.writer.flush, clock=steady)
+        self.get_logger().info(f"recording into {self.writer.path} "
+                               f"({'sim' if self.sim else 'ROS'} time, "
+                               f"{'topics ' + ','.join(sorted(self.wanted)) if self.wanted else 'all topics'})")
+        self.discover()
+
+    # ------------------------------------------------------------ discovery
+    def discover(self) -> None:
+        """Subscribe to new topics; adapt QoS and offered profiles of known ones."""
+        for name, types in self.get_topic_names_and_types():
+            if not self._selected(name):
+                continue
+            if len(types) != 1:
+                self._ignore(name, f"has {len(types)} types {types}")
+                continue
+            infos = self.get_publishers_info_by_topic(name)
+            offers = [qos_dict(i.qos_profile) for i in infos]
+            if name not in self.subs:
+                self._subscribe(name, types[0], offers, infos)
+            else:
+                self._update(name, offers)
+        for name, sub in self.subs.items():
+            if name not in self.matched and sub.get_publisher_count() > 0:
+                self.matched.add(name)
+                self.get_logger().info(f"matched {name} ({sub.get_publisher_count()} publishers)")
+
+    def _selected(self, name: str) -> bool:
+        if name in self.excluded or name in self.ignored:
+            return False
+        if self.wanted:
+            return name in self.wanted
+        return not any(part.startswith("_") for part in name.split("/"))
+
+    def _ignore(self, name: str, why: str) -> None:
+        self.ignored.add(name)
+        self.get_logger().warn(f"not recording {name}: {why}")
+
+    def _subscribe(self, name: str, type_name: str, offers: list[dict], infos) -> None:
+        try:
+            cls = message_class(type_name)
+            wire_hash = str(infos[0].topic_type_hash) if infos else None
+            topic = self.writer.add_topic(name, type_name, offers, type_hash=wire_hash)
+        except (ImportError, AttributeError, SchemaError) as exc:
+            self._ignore(name, f"type {type_name} unavailable ({exc})")
+            return
+        if wire_hash and wire_hash != self.writer.registry.type_hash(type_name):
+            self.get_logger().warn(f"{name}: publishers' type hash {wire_hash} differs from the "
+                                   f"installed {type_name}; recording the publishers' hash")
+        request = bagqos.request_for(offers, self.p["qos_depth"])
+        self.requests[name] = request
+        self.subs[name] = self.create_subscription(cls, name, self._callback(topic),
+                                                   qos_profile(request), raw=True)
+        self.get_logger().info(f"recording {name} ({type_name}, {request['reliability']}, "
+                               f"{len(offers)} publishers)")
+
+    def _update(self, name: str, offers: list[dict]) -> None:
+        topic = self.writer.topics[name]
+        if offers and offers != topic.offered_qos:
+            topic.offered_qos = offers
+        if (self.requests[name]["reliability"] == "reliable"
+                and any(o["reliability"] != "reliable" for o in offers)):
+            self.destroy_subscription(self.subs.pop(name))
+            self.matched.discard(name)
+            self.get_logger().warn(f"{name}: a best-effort publisher appeared; resubscribing "
+                                   "best effort")
+            request = bagqos.request_for(offers, self.p["qos_depth"])
+            self.requests[name] = request
+            self.subs[name] = self.create_subscription(message_class(topic.type), name,
+                                                       self._callback(topic),
+                                                       qos_profile(request), raw=True)
+
+    # ------------------------------------------------------------ recording
+    def _on_clock(self, data: bytes) -> None:
+        self._clock = clock_ns(data)
+
+    def _callback(self, topic):
+        write = self.writer.write
+        if not self.sim:
+            def on_message(data: bytes) -> None:
+                topic.received += 1
+                write(topic, data, time.time_ns())
+            return on_message
+        is_clock = topic.name == "/clock"
+
+        def on_sim_message(data: bytes) -> None:
+            topic.received += 1
+            if is_clock:
+                self._clock = clock_ns(data)
+            if self._clock is None:
+                self.skipped[topic.name] = self.skipped.get(topic.name, 0) + 1
+                return
+            write(topic, data, self._clock)
+        return on_sim_message
+
+    def close(self) -> dict:
+        """Close the bag; report the per-topic counters (received, written)."""
+        summary = self.writer.close()
+        summary["skipped_before_clock"] = dict(self.skipped)
+        # printed, not logged: /rosout may be gone (external shutdown)
+        for name, c in summary["topics"].items():
+            print(f"recorder: {name}: received {c['received']}, written {c['written']}",
+                  file=sys.stderr)
+        print(f"recorder: closed {summary['bag']}: {summary['message_count']} messages in "
+              f"{len(summary['files'])} files", file=sys.stderr, flush=True)
+        return summary
+
+
+DRAIN_QUIET_S = 0.05   # s wall without a new message ends the drain after a stop signal
+DRAIN_MAX_S = 3.0
+
+
+def _received(node: Recorder) -> int:
+    return sum(t.received for t in node.writer.topics.values())
+
+
+def spin(node: Recorder, ex, stop: list) -> None:
+    """Record until a signal (or ``max_duration_s``), then drain what DDS still holds.
+
+    Whole batches of callbacks run in the executor's C++ loop (not spin_once() per
+    message); control comes back every 0.1 s for the stop flag. The signal handlers
+    are ours, not rclpy's: rclpy's would shut the context down at once, and messages
+    already received but not yet taken (the last milliseconds) would be lost.
+    """
+    never = Future()
+    limit = node.p["max_duration_s"]
+    end = time.monotonic() + limit if limit > 0 else None
+    while not stop and rclpy.ok() and (end is None or time.monotonic() < end):
+        ex.spin_until_future_complete(never, timeout_sec=0.1)
+    deadline = time.monotonic() + DRAIN_MAX_S
+    before = -1
+    while rclpy.ok() and before != _received(node) and time.monotonic() < deadline:
+        before = _received(node)
+        ex.spin_until_future_complete(never, timeout_sec=DRAIN_QUIET_S)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    node = None
+    try:
+        node = Recorder()
+        ex = EventsExecutor() if node.p["executor"] == "events" else SingleThreadedExecutor()
+        ex.add_node(node)
+        spin(node, ex, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - report a setup error, still close the bag
+        print(f"recorder: error: {exc}", file=sys.stderr)
+        if node is None:
+            return 2
+    finally:
+        if node is not None:
+            summary = node.close()
+            print(json.dumps(summary), flush=True)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

@@ -1,0 +1,331 @@
+"""Replayer node: publish a bag's messages again, like ``ros2 bag play``.
+
+Messages go out in the order they were recorded (the recorder's arrival
+order), serialized bytes unchanged, on publishers whose reliability and
+durability are those the recorded publishers offered (rosbag2's
+adapt_offer_to_recorded_offers) with a deep keep-last queue. Topic names
+are the recorded (absolute) ones; ROS remapping (``-r /a:=/b``) moves them.
+
+Timing modes:
+
+- timed (default): message i leaves at wall time t0 + (log_time_i - log_time_0) / rate.
+  ``clock_hz`` > 0 publishes /clock from bag time at that rate, as
+  ``ros2 bag play --clock`` does (a recorded /clock topic is then not replayed).
+- lock-step (``lockstep_topic`` set, for bags recorded in lock-step): messages
+  are ordered by sample time t_k (``header.stamp``, the value of a /clock
+  message; record time for other types), in recorded order within a sample,
+  and grouped by it (/clock and sensors of sample k); after a group the
+  replayer waits until a message on ``lockstep_topic`` stamped t_k or later
+  arrives (the plant's handshake) or ``lockstep_timeout_s`` passes (a lost
+  handshake; once nobody publishes on that topic any more, it stops waiting). A
+  controller under test then sees exactly the recorded inputs in the
+  recorded order, however fast it is. (The whole selection is loaded to
+  order it.)
+
+Services: ``~/set_paused`` (std_srvs/SetBool: true pauses, false resumes) and
+``~/toggle_paused`` (std_srvs/Trigger). On the end of the bag it waits for
+the messages to be acknowledged, prints a JSON summary line and exits.
+"""
+from __future__ import annotations
+
+import json
+import struct
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from std_srvs.srv import SetBool, Trigger
+
+from kickcatch_ros.bag import Bag, BagError
+from kickcatch_ros.bag import qos as bagqos
+from kickcatch_ros.ros.params import declare
+from kickcatch_ros.ros.recorder_node import _names, message_class, qos_profile
+from kickcatch_ros.settings import ParamSpec
+
+SPECS = (
+    ParamSpec("bag", "str", "bag directory (or .mcap file) to play", default=""),
+    ParamSpec("rate", "float", "playback rate factor (2 = twice as fast)", 1e-3, 1e3, default=1.0),
+    ParamSpec("topics", "str", "comma-separated topics to play ('' = all)", default=""),
+    ParamSpec("exclude", "str", "comma-separated topics not played", default=""),
+    ParamSpec("clock_hz", "float", "Hz wall, publish /clock from bag time (0 = off)", 0.0, 1e4,
+              default=0.0),
+    ParamSpec("start_paused", "bool", "wait for ~/set_paused false before playing",
+              default=False),
+    ParamSpec("qos_depth", "int", "keep-last depth of the replay publishers", 1, 1_000_000,
+              default=1000),
+    ParamSpec("wait_for_subscribers_s", "float",
+              "s wall, wait up to this long for a subscriber on every played topic", 0.0, 600.0,
+              default=2.0),
+    ParamSpec("lockstep_topic", "str", "lock-step mode: the answer topic ('' = timed mode)",
+              default=""),
+    ParamSpec("lockstep_timeout_s", "float", "s wall to wait for an answer, then go on",
+              1e-3, 600.0, default=0.5),
+    ParamSpec("recover", "bool", "play what a damaged bag still holds", default=False),
+)
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """header.stamp of a serialized message whose first field is a std_msgs/Header."""
+    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class Timeline:
+    """Wall time of bag time at a rate, with pause/resume (thread-safe)."""
+
+    def __init__(self, rate: float, paused: bool):
+        self.rate = rate
+        self._lock = threading.Lock()
+        self._bag0: int | None = None
+        self._wall0 = 0.0
+        self._paused_at = time.monotonic() if paused else None
+        self.resumed = threading.Event()
+        if not paused:
+            self.resumed.set()
+
+    def start(self, bag_ns: int) -> None:
+        with self._lock:
+            self._bag0, self._wall0 = bag_ns, time.monotonic()
+            if self._paused_at is not None:
+                self._paused_at = self._wall0
+
+    def pause(self, paused: bool) -> None:
+        with self._lock:
+            now = time.monotonic()
+            if paused and self._paused_at is None:
+                self._paused_at = now
+                self.resumed.clear()
+            elif not paused and self._paused_at is not None:
+                self._wall0 += now - self._paused_at
+                self._paused_at = None
+                self.resumed.set()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused_at is not None
+
+    def bag_now(self) -> int | None:
+        with self._lock:
+            if self._bag0 is None:
+                return None
+            now = self._paused_at or time.monotonic()
+            return self._bag0 + round((now - self._wall0) * self.rate * 1e9)
+
+    def wait_for(self, bag_ns: int) -> None:
+        """Sleep until bag time ``bag_ns`` is due (not while paused)."""
+        while True:
+            self.resumed.wait()
+            with self._lock:
+                due = self._wall0 + (bag_ns - self._bag0) * 1e-9 / self.rate
+            left = due - time.monotonic()
+            if left <= 0 and not self.paused:
+                return
+            time.sleep(min(max(left, 0.0), 0.01))
+
+
+class Replayer(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__("replayer", **kwargs)
+        self.p = declare(self, SPECS, {})
+        if not self.p["bag"]:
+            raise BagError("parameter 'bag' is empty: give the bag directory to play")
+        self.bag = Bag(self.p["bag"], recover=self.p["recover"])
+        for problem in self.bag.problems:
+            self.get_logger().warn(f"damaged bag, playing what is readable: {problem}")
+        self.timeline = Timeline(self.p["rate"], self.p["start_paused"])
+        self.selected = self._select()
+        self.pubs = {}
+        for name, info in self.selected.items():
+            offer = bagqos.offer_for(info.offered_qos, self.p["qos_depth"])
+            self.pubs[name] = self.create_publisher(message_class(info.type), name,
+                                                    qos_profile(offer))
+        self.published = {name: 0 for name in self.selected}
+        self.lost_handshakes = 0
+        self.unanswered = 0
+        self._answered_ns = -1
+        self._answer = threading.Condition()
+        self.answer_sub = None
+        if self.p["lockstep_topic"]:
+            self._lockstep_subscribe()
+        self.clock_pub = None
+        if self.p["clock_hz"] > 0:
+            self.clock_pub = self.create_publisher(message_class("rosgraph_msgs/msg/Clock"),
+                                                   "/clock", 10)
+        self.create_service(SetBool, "~/set_paused", self.on_set_paused)
+        self.create_service(Trigger, "~/toggle_paused", self.on_toggle_paused)
+
+    def _select(self) -> dict:
+        topics = self.bag.topics()
+        wanted, excluded = _names(self.p["topics"]), _names(self.p["exclude"])
+        if self.p["clock_hz"] > 0 and "/clock" in topics:
+            excluded.add("/clock")
+            self.get_logger().info("publishing /clock from bag time; the recorded /clock is "
+                                   "not replayed")
+        unknown = wanted - set(topics)
+        if unknown:
+            raise BagError(f"{self.bag.path}: no topics {sorted(unknown)} in the bag "
+                           f"(it has {sorted(topics)})")
+        return {n: t for n, t in topics.items()
+                if (not wanted or n in wanted) and n not in excluded}
+
+    def _lockstep_subscribe(self) -> None:
+        name = self.p["lockstep_topic"]
+        name = name if name.startswith("/") else "/" + name
+        type_name = self.bag.topics().get(name)
+        type_name = type_name.type if type_name else self._graph_type(name)
+        self.answer_sub = self.create_subscription(
+            message_class(type_name), name, self._on_answer,
+            qos_profile(bagqos.profile(depth=self.p["qos_depth"])), raw=True)
+
+    def _graph_type(self, name: str) -> str:
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end:
+            for topic, types in self.get_topic_names_and_types():
+                if topic == name and len(types) == 1:
+                    return types[0]
+            time.sleep(0.05)
+        raise BagError(f"lockstep topic {name} is neither in the bag nor on the graph")
+
+    # ------------------------------------------------------------ callbacks
+    def _on_answer(self, data: bytes) -> None:
+        with self._answer:
+            self._answered_ns = max(self._answered_ns, header_stamp_ns(data))
+            self._answer.notify_all()
+
+    def on_set_paused(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
+        self.timeline.pause(req.data)
+        res.success, res.message = True, "paused" if req.data else "playing"
+        self.get_logger().info(res.message)
+        return res
+
+    def on_toggle_paused(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.timeline.pause(not self.timeline.paused)
+        res.success, res.message = True, "paused" if self.timeline.paused else "playing"
+        return res
+
+    # ------------------------------------------------------------ playing
+    def wait_for_subscribers(self) -> None:
+        """Wait for a subscriber on every topic (and the lock-step answer publisher)."""
+        end = time.monotonic() + self.p["wait_for_subscribers_s"]
+        while time.monotonic() < end:
+            if (all(p.get_subscription_count() > 0 for p in self.pubs.values())
+                    and (self.answer_sub is None or self.answer_sub.get_publisher_count() > 0)):
+                return
+            time.sleep(0.02)
+        idle = [n for n, p in self.pubs.items() if p.get_subscription_count() == 0]
+        if idle and self.p["wait_for_subscribers_s"] > 0:
+            self.get_logger().warn(f"no subscribers on {idle}; playing anyway")
+
+    def _sample_time(self):
+        """msg -> sample time in ns: /clock value, header.stamp, else record time."""
+        kinds = {}
+        for name, info in self.selected.items():
+            fields = self.bag.registry.typestore.fielddefs.get(info.type, ((), ()))[1]
+            if info.type == "rosgraph_msgs/msg/Clock":
+                kinds[name] = "stamp"
+            elif fields and fields[0][1][1] == "std_msgs/msg/Header":
+                kinds[name] = "stamp"
+
+        def sample_ns(msg) -> int:
+            return header_stamp_ns(msg.data) if msg.topic in kinds else msg.log_time_ns
+        return sample_ns
+
+    def play(self) -> dict:
+        """Publish the selected messages; return the summary."""
+        self.wait_for_subscribers()
+        wall0 = time.monotonic()
+        lockstep = bool(self.p["lockstep_topic"])
+        messages = self.bag.messages(self.selected)
+        if lockstep:
+            sample_ns = self._sample_time()
+            messages = sorted(((sample_ns(m), m) for m in messages), key=lambda p: p[0])
+        group_ns = None
+        clock = threading.Thread(target=self._clock_loop, daemon=True) if self.clock_pub else None
+        first = True
+        for item in messages:
+            t_k, msg = item if lockstep else (None, item)
+            if first:
+                self.timeline.start(msg.log_time_ns)
+                if clock:
+                    clock.start()
+                first = False
+            if lockstep:
+                if group_ns is not None and t_k != group_ns:
+                    self._handshake(group_ns)
+                self.timeline.resumed.wait()
+                group_ns = t_k
+            else:
+                self.timeline.wait_for(msg.log_time_ns)
+            if not rclpy.ok(context=self.context):
+                break
+            self.pubs[msg.topic].publish(msg.data)
+            self.published[msg.topic] += 1
+        if lockstep and group_ns is not None:
+            self._handshake(group_ns)
+        for pub in self.pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=2.0))
+        self._done = True
+        return {"bag": str(self.bag.path), "published": self.published,
+                "message_count": sum(self.published.values()),
+                "lost_handshakes": self.lost_handshakes, "unanswered": self.unanswered,
+                "wall_s": time.monotonic() - wall0, "rate": self.p["rate"],
+                "mode": "lockstep" if lockstep else "timed"}
+
+    def _handshake(self, group_ns: int) -> None:
+        """Wait for the answer to the sample at ``group_ns``; none once the answerer left."""
+        end = time.monotonic() + self.p["lockstep_timeout_s"]
+        with self._answer:
+            while self._answered_ns < group_ns:
+                if self.answer_sub.get_publisher_count() == 0:
+                    self.unanswered += 1       # the controller under test has exited
+                    return
+                left = end - time.monotonic()
+                if left <= 0:
+                    self.lost_handshakes += 1
+                    return
+                self._answer.wait(min(left, 0.05))
+
+    def _clock_loop(self) -> None:
+        Clock = message_class("rosgraph_msgs/msg/Clock")
+        period = 1.0 / self.p["clock_hz"]
+        while rclpy.ok(context=self.context) and not getattr(self, "_done", False):
+            now = self.timeline.bag_now()
+            if now is not None and not self.timeline.paused:
+                msg = Clock()
+                msg.clock.sec, msg.clock.nanosec = divmod(now, 1_000_000_000)
+                self.clock_pub.publish(msg)
+            time.sleep(period)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node, spinner = None, None
+    try:
+        node = Replayer()
+        # services and lock-step answers run beside the playing thread; the events
+        # executor keeps the GIL while it spins in a thread, the default one does not
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        spinner = threading.Thread(target=ex.spin, daemon=True)
+        spinner.start()
+        summary = node.play()
+        print(json.dumps(summary), flush=True)
+        return 0
+    except BagError as exc:
+        print(f"replayer: error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+        if spinner is not None:
+            spinner.join(2.0)
+        if node is not None:
+            node.destroy_node()
