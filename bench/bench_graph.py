@@ -7,7 +7,8 @@ Measured side by side in one run:
    one Python process) against lock-step across processes (plant_simulator,
    magnetic_controller and tour over Fast DDS). Planning is excluded from both.
 2. Wall-clock jitter of the controller loop at the default rate (2 kHz) in real-time mode, for
-   the default executor and rclpy.experimental.EventsExecutor: a probe records when each coil
+   the default executor and rclpy.experimental.EventsExecutor, and with the recorder running
+   (recording every topic) beside the events executor: a probe records when each coil
    command arrives; the period error is its deviation from 0.5 ms, a missed deadline a command
    later than 1.5 periods after the previous one.
 
@@ -79,7 +80,7 @@ def through_graph(lib_path: Path) -> dict:
     return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall, "success": doc["success"]}
 
 
-def jitter(executor: str, seconds: float) -> dict:
+def jitter(executor: str, seconds: float, record: bool = False) -> dict:
     """Arrival times of the controller's commands in real time, seen by a probe process."""
     import rclpy
     from kickcatch_interfaces.msg import CoilVoltageCommand
@@ -98,7 +99,9 @@ def jitter(executor: str, seconds: float) -> dict:
                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     ex = EventsExecutor(context=ctx)
     ex.add_node(node)
-    with Graph(env, echo=False) as g:
+    with Graph(env, echo=False) as g, tempfile.TemporaryDirectory() as bagdir:
+        if record:
+            g.start("recorder", "recorder", ["--ros-args", "-p", f"output:={bagdir}/bag"])
         g.start("plant", "plant_simulator", node_args(
             "magnetic", "plant_simulator.yaml", env, overrides=["clock_mode:=realtime"]))
         g.start("controller", "magnetic_controller", node_args(
@@ -138,6 +141,7 @@ def main() -> int:
     lib = library(lib_path)
     rtf = {"in_process": in_process(lib), "lockstep_graph": through_graph(lib_path)}
     jit = {ex: jitter(ex, args.seconds) for ex in ("default", "events")}
+    jit["events, recorder running"] = jitter("events", args.seconds, record=True)
     print("tour (4 transitions, plans from the library)   plant s   wall s      RTF")
     for k, r in rtf.items():
         print(f"  {k:<44}{r['plant_s']:8.3f} {r['wall_s']:8.2f} {r['rtf']:8.3f}")

@@ -203,15 +203,3 @@ def add_subcommands(subparsers) -> None:
     _reading(plot)
     plot.add_argument("-o", "--out", help="output directory (default <bag>_plots)")
     plot.set_defaults(func=cmd_plot)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m kickcatch_ros.bag.cli``), same as ``kickcatch bag``."""
-    parser = argparse.ArgumentParser(prog="kickcatch")
-    add_subcommands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -266,15 +266,3 @@ def add_subcommands(subparsers) -> None:
     pr.add_argument("--offsets", help="offsets.json of 'sphere offsets' to add v_off on beam 1")
     pr.add_argument("--stop-after", type=int, help="stop after this many new points (resume later)")
     pr.set_defaults(func=cmd_primitives)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m kickcatch_ros.sphere.cli``), same as ``kickcatch sphere``."""
-    parser = argparse.ArgumentParser(prog="kickcatch")
-    add_subcommands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
