@@ -3,7 +3,7 @@
 # Physical parameters: params/magnetic_actuator.yaml. SI units throughout.
 plant_simulator:
   ros__parameters:
-    actuator: magnetic                # which rig this instance emulates
+    actuator: magnetic                # which rig this instance emulates: magnetic | sphere (one per process)
     setup: setup1                     # Table 2 setup (magnetic.setups.names)
     # 2 kHz: 30x the fastest designed closed-loop pole of Table 4 (|p_i| = 412 rad/s,
     # 66 Hz), so a zero-order-hold controller keeps the intended poles; T_kick = 1 ms
@@ -29,3 +29,11 @@ plant_simulator:
     publish_ground_truth: true        # magnetic/ground_truth (never needed by controllers)
     diagnostics_period_s: 0.1         # /diagnostics period, plant time
     executor: events                  # events (rclpy.experimental.EventsExecutor) | default (SingleThreadedExecutor)
+    # actuator: sphere (the micromirror; physical parameters: params/sphere_actuator.yaml)
+    sphere:
+      fidelity: full                  # full (28-state model, run it in lock-step) | discrete (eq. 52 table, fast)
+      sample_rate_hz: 1000.0          # kicks settle in 50-80 ms, rocking period ~23 ms: >20 samples per period
+      normal_noise: 1.0e-4            # 1-sigma of each measured normal component (~1 % of a kick)
+      mismatch:
+        direction_deg: 0.0            # Section 5: kick-direction error (counter-clockwise from above)
+        width_scale: 1.0              # Section 5: scale of each kick's rotation width

@@ -23,8 +23,8 @@ from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
 from kickcatch_ros.settings import ParamSpec, validated
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("actuator", "str", "which rig this plant emulates", choices=("magnetic",),
-              default="magnetic"),
+    ParamSpec("actuator", "str", "which rig this plant emulates (one per process)",
+              choices=("magnetic", "sphere"), default="magnetic"),
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
     ParamSpec("sample_rate_hz", "float", "Hz, sensor and command sample rate", 1000.0, 20000.0,
               default=2000.0),

@@ -13,19 +13,15 @@ contract is in msg_schemas/README.md. Two clock modes:
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
                                       PiezoKickCommand, ProofMassPosition)
 from kickcatch_interfaces.srv import ResetPlant
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
-from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from kickcatch_ros.magnetic.forces import load_forces
@@ -33,12 +29,9 @@ from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
+from kickcatch_ros.ros.plant_base import QOS, SampledPlantNode
 from kickcatch_ros.ros.runner import run_node, spin
 
-# keep last 100: 50 ms of history at 2 kHz, so a subscriber starved of CPU for a moment
-# (a recorder on a loaded machine) still gets every sample
-QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-POLL_S = 0.002  # lock-step wait granularity, wall s
 PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
 TOPICS = {
     "position": "magnetic/position",
@@ -50,7 +43,7 @@ TOPICS = {
 }
 
 
-class PlantSimulator(Node):
+class PlantSimulator(SampledPlantNode):
     """ROS wrapper of the magnetic plant; see the module docstring."""
 
     def __init__(self, **node_kwargs):
@@ -61,52 +54,28 @@ class PlantSimulator(Node):
         self.settings = PlantSettings.from_flat(flat)
         act = from_flat(flat, self.settings["setup"])
         self.plant = MagneticPlant(act, load_forces(act), self.settings)
-        self.dt_ns = self.settings.dt_ns
-        self.lockstep = self.settings["clock_mode"] == "lockstep"
-        self._t0_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
-        self._cmd_for_k: int | None = None      # sample index the last accepted command answers
-        self._next_diag = 0.0
-        self._overruns = 0
-        self._events = 0                         # callbacks run, to know when all are drained
-        self._wall0 = time.monotonic()
+        self.hardware_id = f"magnetic/{act.setup}"
+        self.setup_sampling()
 
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
         self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
         self.pub_truth = (self.create_publisher(MagneticState, TOPICS["truth"], QOS)
                           if self.settings["publish_ground_truth"] else None)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self.pub_clock = self.create_publisher(Clock, "/clock", QOS) if self.lockstep else None
         self.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], self.on_coil_cmd, QOS)
         self.create_subscription(PiezoKickCommand, TOPICS["kick_cmd"], self.on_kick_cmd, QOS)
         self.create_service(ResetPlant, TOPICS["reset"], self.on_reset)
-        if not self.lockstep:
-            self.create_timer(self.dt_ns * 1e-9, self.on_timer)
         self.get_logger().info(
             f"{act.setup}: {act.n_coils} coils, {1e9 / self.dt_ns:.0f} Hz, "
             f"{self.settings['clock_mode']}, seed {self.settings['seed']}")
 
-    # ------------------------------------------------------------------ time
-    def stamp_ns(self) -> int:
-        """Stamp of the current sample: plant time in lockstep, ROS time otherwise."""
-        return self._t0_ns + self.plant.k * self.dt_ns
-
-    def now_ns(self) -> int:
-        return self.stamp_ns() if self.lockstep else self.get_clock().now().nanoseconds
-
     # ------------------------------------------------------------- commands
     def on_coil_cmd(self, msg: CoilVoltageCommand) -> None:
         self._events += 1
-        stamp = from_msg_time(msg.header.stamp)
-        if self.lockstep:
-            age = 0.0 if stamp == self.stamp_ns() else math.inf
-            if stamp > self.stamp_ns():
-                age = -math.inf  # from the future: not a command for this sample
-        else:
-            age = (self.now_ns() - stamp) * 1e-9
+        age = self.command_age(from_msg_time(msg.header.stamp))
         reason = (self.plant.command_coils(msg.voltage, age) if age != -math.inf
                   else self._reject_future())
         if reason is None:
-            self._cmd_for_k = self.plant.k
+            self.answered()
         else:
             self.get_logger().warn(f"coil command rejected: {reason}", throttle_duration_sec=1.0)
 
@@ -162,15 +131,11 @@ class PlantSimulator(Node):
         pos = ProofMassPosition(position=meas.position)
         cur = CoilCurrents(current=meas.currents.tolist())
         pos.header.stamp = cur.header.stamp = stamp
-        if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=stamp))
+        self.publish_clock_and_diagnostics(stamp)
         self.pub_pos.publish(pos)
         self.pub_cur.publish(cur)
         if self.pub_truth is not None:
             self.pub_truth.publish(self.truth_msg(truth, stamp))
-        if self.plant.t >= self._next_diag - 1e-12:
-            self._next_diag = self.plant.t + self.settings["diagnostics_period_s"]
-            self.publish_diagnostics(stamp)
 
     def truth_msg(self, truth, stamp: Time) -> MagneticState:
         i_d = self.plant.params.i_d
@@ -184,73 +149,6 @@ class PlantSimulator(Node):
         msg.header.stamp = stamp
         return msg
 
-    def publish_diagnostics(self, stamp: Time) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp = stamp
-        for st in self.plant.status():
-            arr.status.append(DiagnosticStatus(
-                level=bytes([st.level]), name=f"plant_simulator: {st.name}", message=st.message,
-                hardware_id=f"magnetic/{self.plant.act.setup}",
-                values=[KeyValue(key=k, value=v) for k, v in st.values.items()]))
-        timing = {"mode": self.settings["clock_mode"], "overruns": str(self._overruns),
-                  "real_time_factor": f"{self.plant.t / max(time.monotonic() - self._wall0, 1e-9):.3f}"}
-        arr.status.append(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name="plant_simulator: timing", message="ok",
-            hardware_id=f"magnetic/{self.plant.act.setup}",
-            values=[KeyValue(key=k, value=v) for k, v in timing.items()]))
-        self.pub_diag.publish(arr)
-        for st in self.plant.status():
-            if st.level == 2:
-                self.get_logger().error(st.message, throttle_duration_sec=1.0)
-
-    # ---------------------------------------------------------------- loops
-    def on_timer(self) -> None:
-        """Real-time mode: one sample per timer tick."""
-        late_ns = self.get_clock().now().nanoseconds - (self.stamp_ns() + self.dt_ns)
-        if late_ns > self.dt_ns:
-            self._overruns += 1
-        self.publish_sample()
-        self.plant.advance()
-
-    def run_lockstep(self, executor, max_samples: int | None = None) -> None:
-        """Lock-step mode: publish, wait for the command of this sample, step.
-
-        Runs until shutdown, or for ``max_samples`` samples (tests).
-        """
-        timeout = self.settings["lockstep.handshake_timeout_s"]
-        first = self.settings["lockstep.wait_for_first_command"]
-        stop = None if max_samples is None else self.plant.k + max_samples
-        while rclpy.ok(context=self.context) and (stop is None or self.plant.k < stop):
-            k = self.plant.k
-            self.publish_sample()
-            deadline = time.monotonic() + timeout
-            while self._cmd_for_k != k and rclpy.ok(context=self.context):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
-                    if first and self._cmd_for_k is None:
-                        # nobody has answered yet: offer sample 0 again (late joiners)
-                        self.publish_sample_again()
-                        deadline = time.monotonic() + timeout
-                        continue
-                    self.plant.note_lost_command()
-                    self.get_logger().warn(f"lost command for t = {self.plant.t:.6f} s",
-                                           throttle_duration_sec=1.0)
-                    break
-                # A constant timeout keeps rclpy's iterator over ready callbacks alive
-                # between calls (it restarts when the arguments change), so a kick or a
-                # reset waiting behind the coil commands is never starved.
-                executor.spin_once(timeout_sec=POLL_S)
-            self._drain(executor)
-            self.plant.advance()
-
-    def _drain(self, executor) -> None:
-        """Run every callback already waiting (kicks, resets) before the plant steps."""
-        for _ in range(100):
-            before = self._events
-            executor.spin_once(timeout_sec=0.0)
-            if self._events == before:
-                return
-
     def publish_sample_again(self) -> None:
         """Republish the current sample's sensors without drawing new noise."""
         stamp = to_msg_time(self.stamp_ns())
@@ -263,7 +161,7 @@ class PlantSimulator(Node):
         self.pub_cur.publish(cur)
 
 
-def _run(node: PlantSimulator) -> int:
+def _run(node: SampledPlantNode) -> int:
     # the events executor halves the per-sample cost of the lock-step loop (bench/)
     executor = EventsExecutor() if node.settings["executor"] == "events" else SingleThreadedExecutor()
     if not node.lockstep:
@@ -273,5 +171,22 @@ def _run(node: PlantSimulator) -> int:
     return 0
 
 
+def make_plant_node(**node_kwargs) -> SampledPlantNode:
+    """The plant node of the ``actuator`` parameter: one rig per process."""
+    probe = rclpy.create_node("plant_simulator", context=node_kwargs.get("context"),
+                              parameter_overrides=node_kwargs.get("parameter_overrides"))
+    try:
+        defaults = rosparams.file_defaults("plant_simulator", ("plant_simulator.yaml",))
+        spec = next(s for s in PLANT_SPECS if s.name == "actuator")
+        actuator = rosparams.declare(probe, [spec], defaults)["actuator"]
+    finally:
+        probe.destroy_node()
+    spec.check(actuator)
+    if actuator == "sphere":
+        from kickcatch_ros.ros.sphere_plant_node import SpherePlantSimulator
+        return SpherePlantSimulator(**node_kwargs)
+    return PlantSimulator(**node_kwargs)
+
+
 def main(args=None) -> int:
-    return run_node(PlantSimulator, "plant_simulator", args, _run)
+    return run_node(make_plant_node, "plant_simulator", args, _run)

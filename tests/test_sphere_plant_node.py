@@ -1,0 +1,83 @@
+"""The plant simulator as the sphere micromirror (actuator: sphere), in-process."""
+import math
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereState  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from ros_helpers import DEEP  # noqa: E402
+
+from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
+from kickcatch_ros.ros.plant_base import QOS  # noqa: E402
+from kickcatch_ros.ros.plant_node import make_plant_node  # noqa: E402
+from kickcatch_ros.ros.sphere_plant_node import TOPICS, SpherePlantSimulator  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+class Answerer:
+    """Answers every normal with a 0 V beam command of its stamp; sends one kick program."""
+
+    def __init__(self, ctx, kick_at_ns=None):
+        self.node = rclpy.create_node("answerer", context=ctx)
+        self.normals, self.truth = [], []
+        self.cmd = self.node.create_publisher(BeamVoltageCommand, TOPICS["beam_cmd"], QOS)
+        self.prog = self.node.create_publisher(PulseProgram, TOPICS["pulse_cmd"], QOS)
+        self.node.create_subscription(Vector3Stamped, TOPICS["normal"], self.on_normal, DEEP)
+        self.node.create_subscription(SphereState, TOPICS["truth"], self.truth.append, DEEP)
+        self.kick_at_ns = kick_at_ns
+
+    def on_normal(self, msg):
+        self.normals.append(msg)
+        if self.kick_at_ns is not None:
+            p = PulseProgram(amplitude=[35.0, 35.0, 80.0, 80.0], delay=[0.0] * 4,
+                             width=[2e-3] * 4, start_time=to_msg_time(self.kick_at_ns))
+            self.prog.publish(p)
+            self.kick_at_ns = None
+        c = BeamVoltageCommand(voltage=[0.0] * 4)
+        c.header.stamp = msg.header.stamp
+        self.cmd.publish(c)
+
+
+def test_the_actuator_parameter_picks_the_sphere_plant(ros_context):
+    node = make_plant_node(context=ros_context, parameter_overrides=[
+        Parameter("actuator", value="sphere"), Parameter("sphere.fidelity", value="discrete")])
+    assert isinstance(node, SpherePlantSimulator)
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("fidelity,samples", [("discrete", 150), ("full", 40)])
+def test_lockstep_kick_turns_the_measured_normal(ros_context, fidelity, samples):
+    plant = SpherePlantSimulator(context=ros_context, parameter_overrides=[
+        Parameter("sphere.fidelity", value=fidelity),
+        Parameter("lockstep.handshake_timeout_s", value=10.0)])
+    ans = Answerer(ros_context, kick_at_ns=2_000_000)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(ans.node)
+    plant.run_lockstep(ex, max_samples=samples)
+    for _ in range(500):
+        ex.spin_once(timeout_sec=0.001)
+    stamps = sorted({from_msg_time(m.header.stamp) for m in ans.normals})
+    assert stamps[:samples] == [k * 1_000_000 for k in range(samples)]    # 1 kHz plant time
+    assert plant.plant.stats.programs_rejected == 0
+    n = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in ans.normals])
+    assert np.all(np.isfinite(n)) and np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    truth = np.array([[s.normal.x, s.normal.y, s.normal.z] for s in ans.truth])
+    tilt = math.degrees(math.acos(truth[-1, 2]))
+    assert tilt > 0.05                                  # the kick turned the mirror
+    assert max(max(s.beam_voltage) for s in ans.truth) == pytest.approx(80.0)
+
+
+def test_bad_beam_commands_are_rejected(ros_context):
+    plant = SpherePlantSimulator(context=ros_context, parameter_overrides=[
+        Parameter("sphere.fidelity", value="discrete")])
+    for v in ([math.nan] * 4, [1.0] * 3):
+        plant.on_beam_cmd(BeamVoltageCommand(voltage=v))
+    assert plant.plant.stats.rejected >= 2
+    plant.on_pulses(PulseProgram(amplitude=[math.nan] * 4, delay=[0.0] * 4, width=[1e-3] * 4))
+    assert plant.plant.stats.programs_rejected == 1
