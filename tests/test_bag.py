@@ -40,7 +40,7 @@ SENSORS = ("/clock", "/magnetic/position", "/magnetic/currents")
 COIL = "/magnetic/cmd/coil_voltage"
 KICK = "/magnetic/cmd/piezo_kick"
 DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
-CLI = [sys.executable, "-m", "kickcatch_ros.bag.cli", "bag"]
+CLI = [sys.executable, "-m", "kickcatch_ros.cli", "bag"]
 # Controllers whose recorded commands a lock-step replay must reproduce exactly:
 # (executable, parameters). The flatness controller joins this list when it exists.
 CONTROLLERS = [("open_loop_kick", {"duration_s": DURATION_S})]
