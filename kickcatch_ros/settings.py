@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import ClassVar
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -154,3 +155,24 @@ def validated(flat: Mapping[str, Any], specs: Iterable[ParamSpec]) -> dict[str, 
         else:
             raise SettingsError(f"parameter '{spec.name}' is missing ({spec.doc})")
     return out
+
+
+@dataclass(frozen=True)
+class SampledSettings:
+    """Validated parameters of a sampled plant; ``RATE_KEY`` names its sample rate (Hz)."""
+
+    RATE_KEY: ClassVar[str] = "sample_rate_hz"
+    values: Mapping[str, Any]
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+    @property
+    def dt_ns(self) -> int:
+        """Sample period in whole nanoseconds (message stamps are integer ns)."""
+        return round(1e9 / self.values[self.RATE_KEY])
+
+    @property
+    def dt(self) -> float:
+        """Sample period, s (exactly dt_ns, so stamps and plant time agree)."""
+        return self.dt_ns * 1e-9

@@ -20,7 +20,7 @@ from kickcatch_ros.magnetic import model
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
-from kickcatch_ros.settings import ParamSpec, validated
+from kickcatch_ros.settings import ParamSpec, SampledSettings, validated
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("actuator", "str", "which rig this plant emulates (one per process)",
@@ -61,23 +61,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
 
 
 @dataclass(frozen=True)
-class PlantSettings:
+class PlantSettings(SampledSettings):
     """Validated plant-simulator parameters (see params/plant_simulator.yaml)."""
-
-    values: Mapping[str, Any]
-
-    def __getitem__(self, name: str) -> Any:
-        return self.values[name]
-
-    @property
-    def dt_ns(self) -> int:
-        """Sample period in whole nanoseconds (message stamps are integer ns)."""
-        return round(1e9 / self.values["sample_rate_hz"])
-
-    @property
-    def dt(self) -> float:
-        """Sample period, s (exactly dt_ns, so stamps and plant time agree)."""
-        return self.dt_ns * 1e-9
 
     @classmethod
     def from_flat(cls, flat: Mapping[str, Any]) -> PlantSettings:

@@ -95,12 +95,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
 from kickcatch_ros.magnetic.plant import Status
-from kickcatch_ros.settings import ParamSpec, SettingsError, validated
+from kickcatch_ros.settings import ParamSpec, SampledSettings, SettingsError, validated
 from kickcatch_ros.sphere import experiments as ex
 from kickcatch_ros.sphere import model
 from kickcatch_ros.sphere import primitives as pr
@@ -160,23 +160,10 @@ SPHERE_PLANT_SPECS: tuple[ParamSpec, ...] = (
 
 
 @dataclass(frozen=True)
-class SpherePlantSettings:
+class SpherePlantSettings(SampledSettings):
     """Validated sphere plant-simulator parameters (names in SPHERE_PLANT_SPECS)."""
 
-    values: Mapping[str, Any]
-
-    def __getitem__(self, name: str) -> Any:
-        return self.values[name]
-
-    @property
-    def dt_ns(self) -> int:
-        """Sample period in whole nanoseconds (message stamps are integer ns)."""
-        return round(1e9 / self.values[_P + "sample_rate_hz"])
-
-    @property
-    def dt(self) -> float:
-        """Sample period, s (exactly dt_ns)."""
-        return self.dt_ns * 1e-9
+    RATE_KEY: ClassVar[str] = _P + "sample_rate_hz"
 
     @property
     def fidelity(self) -> str:
