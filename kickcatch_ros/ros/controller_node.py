@@ -9,6 +9,10 @@ plant decides how time advances.
 
 Action ``magnetic/move_to`` (kickcatch_interfaces/MoveTo): trajectory from the
 library file or the planner service -> kick -> tracking -> settle -> coils off.
+Topic ``magnetic/goal`` (kickcatch_interfaces/MoveGoal, latched): the same move as a
+message, for library trajectories; it starts at the first sensor sample stamped at or
+after its ``start_time``, so a bag that recorded it replays the whole run into a fresh
+controller (the rig-data workflow). No result; progress shows on /diagnostics.
 A steady-clock watchdog zeroes the coils and reports ERROR when sensor data
 stop arriving for ``stale_timeout_s``.
 """
@@ -21,13 +25,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.action import MoveTo
-from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, PiezoKickCommand,
-                                      ProofMassPosition)
+from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MoveGoal,
+                                      PiezoKickCommand, ProofMassPosition)
 from kickcatch_interfaces.srv import PlanTrajectory
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, ControllerSettings,
@@ -43,6 +48,12 @@ from kickcatch_ros.ros.planner_node import SERVICE as PLAN_SERVICE
 from kickcatch_ros.settings import ParamSpec, SettingsError
 
 ACTION = "magnetic/move_to"
+GOAL_TOPIC = "magnetic/goal"
+# Latched: a controller or recorder that matches the sender late still gets the goal (DDS
+# discovery takes up to ~2 s here), and a replayed goal reaches a controller started late.
+GOAL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+GOAL_MAX_AGE_S = 1.0       # s of plant time: an older latched goal is dropped, not started
 PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
 SPECS = (
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
@@ -116,6 +127,8 @@ class MagneticControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, QOS)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, QOS)
+        self.create_subscription(MoveGoal, GOAL_TOPIC, self.on_goal_msg, GOAL_QOS)
+        self._goal_msgs: list[MoveGoal] = []
         self.plan_client = self.create_client(PlanTrajectory, PLAN_SERVICE)
         self.action = ActionServer(self, MoveTo, ACTION, execute_callback=self.execute,
                                    goal_callback=self.on_goal, cancel_callback=self.on_cancel)
@@ -158,6 +171,7 @@ class MagneticControllerNode(Node):
         if self._stale:
             self._stale = False
             self.get_logger().info("sensor data back")
+        self._start_topic_goal(ns)
         t0 = time.perf_counter()
         out = self.ctrl.step(ns * 1e-9, self._pos[1], self._cur[1])
         self.step_us = (time.perf_counter() - t0) * 1e6
@@ -169,6 +183,50 @@ class MagneticControllerNode(Node):
         self._publish_cmd(out.u_coil, ns)
         if self.move is not None:
             self._book(ns * 1e-9, self._cur[1], out)
+
+    def on_goal_msg(self, msg: MoveGoal) -> None:
+        due = from_msg_time(msg.start_time)
+        if 0 <= due < self._last_ns:
+            self.get_logger().warn(f"goal topic: goal arrived {(self._last_ns - due) * 1e-9:.4f} s "
+                                   "after its start_time; it starts with the next sample")
+        self._goal_msgs.append(msg)
+
+    def _start_topic_goal(self, ns: int) -> None:
+        """Start a topic goal whose start_time has come (library trajectories only: no waiting)."""
+        if not self._goal_msgs or from_msg_time(self._goal_msgs[0].start_time) > ns:
+            return
+        msg = self._goal_msgs.pop(0)
+        late = ns - from_msg_time(msg.start_time)
+        if late > GOAL_MAX_AGE_S * 1e9:
+            self.get_logger().warn(f"goal topic: goal due {late * 1e-9:.3f} s ago, dropped")
+            return
+        if self.move is not None or self.ctrl.busy:
+            self.get_logger().warn("goal topic: a move is running, goal dropped")
+            return
+        try:
+            start, goal, goal_z = self._endpoints(msg.goal_index)
+            found = self._from_library(start, goal, msg.kick_voltage)
+            if found is None:
+                raise ValueError(f"no library entry for {start} -> {goal}")
+        except ValueError as exc:
+            self.get_logger().error(f"goal topic: {exc}")
+            return
+        traj, kick = found
+        self.move = Move(goal_z=goal_z, t_start=ns * 1e-9, kick_voltage=kick or 0.0,
+                         t_final=traj.T_f, done=Future(), traj=traj,
+                         t_track=ns * 1e-9 + (self.ctrl.settings.t_kick if kick else 0.0))
+        self.ctrl.start(traj, kick)
+        self.get_logger().info(f"move {start} -> {goal} from the goal topic")
+
+    def _from_library(self, start, goal, kick_voltage: float):
+        """(Trajectory, kick volts or None) from the library, or None."""
+        for (s, g), traj in self.library.items():
+            if _same(s, start) and _same(g, goal):
+                kick = traj.meta.get("kick_voltage") or None
+                if math.isfinite(kick_voltage) and kick_voltage != (kick or 0.0):
+                    return None  # another kick than the library's: it must be planned
+                return traj, kick
+        return None
 
     def _publish_cmd(self, u, ns: int) -> None:
         cmd = CoilVoltageCommand(voltage=np.asarray(u, dtype=float).tolist())
@@ -260,12 +318,9 @@ class MagneticControllerNode(Node):
 
     async def _trajectory(self, start, goal, kick_voltage: float):
         """(Trajectory, kick volts or None) from the library, else from the planner."""
-        for (s, g), traj in self.library.items():
-            if _same(s, start) and _same(g, goal):
-                kick = traj.meta.get("kick_voltage") or None
-                if math.isfinite(kick_voltage) and kick_voltage != (kick or 0.0):
-                    break  # another kick than the library's: plan it
-                return traj, kick
+        found = self._from_library(start, goal, kick_voltage)
+        if found is not None:
+            return found
         if not self.plan_client.wait_for_service(timeout_sec=0.0):
             raise RuntimeError(f"no library entry for {start} -> {goal} and no planner at "
                                f"{PLAN_SERVICE}")
@@ -298,6 +353,8 @@ class MagneticControllerNode(Node):
                 reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
         if not self.ctrl.busy and not m.done.done():
             m.z_final, m.t_end = self.z_hat, t
+            if m.handle is None:  # a goal from the topic: nobody awaits the result
+                self.move = None
             m.done.set_result("settled" if self.ctrl.settled else
                               "settle timeout" if self.ctrl.settle_timed_out else "stopped")
 

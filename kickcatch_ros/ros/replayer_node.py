@@ -17,7 +17,9 @@ Timing modes:
   and grouped by it (/clock and sensors of sample k); after a group the
   replayer waits until a message on ``lockstep_topic`` stamped t_k or later
   arrives (the plant's handshake) or ``lockstep_timeout_s`` passes (a lost
-  handshake; once nobody publishes on that topic any more, it stops waiting). A
+  handshake; once nobody publishes on that topic any more, it stops waiting).
+  Until the first sample is answered it is published again every 0.5 s, as
+  the plant offers its sample 0 again to late joiners. A
   controller under test then sees exactly the recorded inputs in the
   recorded order, however fast it is. (The whole selection is loaded to
   order it.)
@@ -66,6 +68,9 @@ SPECS = (
               1e-3, 600.0, default=0.5),
     ParamSpec("recover", "bool", "play what a damaged bag still holds", default=False),
 )
+
+
+FIRST_OFFER_S = 0.5   # s wall between offers of an unanswered first lock-step sample
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -147,6 +152,8 @@ class Replayer(Node):
                                                     qos_profile(offer))
         self.published = {name: 0 for name in self.selected}
         self.lost_handshakes = 0
+        self.lost_stamps: list[int] = []   # ns, sample times whose answer never came
+        self.offered_again = 0             # times the first sample was published again
         self.unanswered = 0
         self._answered_ns = -1
         self._answer = threading.Condition()
@@ -246,6 +253,7 @@ class Replayer(Node):
             sample_ns = self._sample_time()
             messages = sorted(((sample_ns(m), m) for m in messages), key=lambda p: p[0])
         group_ns = None
+        first_group: list | None = []     # lock-step: sample 0's messages, offered again
         clock = threading.Thread(target=self._clock_loop, daemon=True) if self.clock_pub else None
         first = True
         for item in messages:
@@ -257,9 +265,12 @@ class Replayer(Node):
                 first = False
             if lockstep:
                 if group_ns is not None and t_k != group_ns:
-                    self._handshake(group_ns)
+                    self._handshake(group_ns, first_group)
+                    first_group = None
                 self.timeline.resumed.wait()
                 group_ns = t_k
+                if first_group is not None:
+                    first_group.append(msg)
             else:
                 self.timeline.wait_for(msg.log_time_ns)
             if not rclpy.ok(context=self.context):
@@ -267,29 +278,43 @@ class Replayer(Node):
             self.pubs[msg.topic].publish(msg.data)
             self.published[msg.topic] += 1
         if lockstep and group_ns is not None:
-            self._handshake(group_ns)
+            self._handshake(group_ns, first_group)
         for pub in self.pubs.values():
             pub.wait_for_all_acked(Duration(seconds=2.0))
         self._done = True
         return {"bag": str(self.bag.path), "published": self.published,
                 "message_count": sum(self.published.values()),
-                "lost_handshakes": self.lost_handshakes, "unanswered": self.unanswered,
+                "lost_handshakes": self.lost_handshakes, "lost_stamps_ns": self.lost_stamps[:20],
+                "first_sample_offered_again": self.offered_again, "unanswered": self.unanswered,
                 "wall_s": time.monotonic() - wall0, "rate": self.p["rate"],
                 "mode": "lockstep" if lockstep else "timed"}
 
-    def _handshake(self, group_ns: int) -> None:
-        """Wait for the answer to the sample at ``group_ns``; none once the answerer left."""
+    def _handshake(self, group_ns: int, offer_again: list | None = None) -> None:
+        """Wait for the answer to the sample at ``group_ns``; none once the answerer left.
+
+        ``offer_again``: the first sample's messages, published again every
+        ``FIRST_OFFER_S`` until answered, as the plant offers its sample 0 again
+        (DDS discovery: a subscriber the publisher already counts may not have
+        matched it yet and dropped them). A controller must ignore a repeated stamp.
+        """
         end = time.monotonic() + self.p["lockstep_timeout_s"]
+        offer = time.monotonic() + FIRST_OFFER_S
         with self._answer:
             while self._answered_ns < group_ns:
                 if self.answer_sub.get_publisher_count() == 0:
                     self.unanswered += 1       # the controller under test has exited
                     return
-                left = end - time.monotonic()
-                if left <= 0:
+                now = time.monotonic()
+                if now >= end:
                     self.lost_handshakes += 1
+                    self.lost_stamps.append(group_ns)
                     return
-                self._answer.wait(min(left, 0.05))
+                if offer_again and now >= offer:
+                    for msg in offer_again:
+                        self.pubs[msg.topic].publish(msg.data)
+                    self.offered_again += 1
+                    offer = now + FIRST_OFFER_S
+                self._answer.wait(min(end - now, offer - now if offer_again else end - now, 0.05))
 
     def _clock_loop(self) -> None:
         Clock = message_class("rosgraph_msgs/msg/Clock")
