@@ -99,6 +99,24 @@
         fit_exclude_rad: 1.0e-3
         fit_ridge: 1.0e-8                      # Tikhonov weight, relative to the data
       controller:
+        # Action controller of Sections 4.2-5 (kickcatch_ros.sphere.action_control).
+        mode: extended                         # basic (Section 4.2) or extended (Fig. 9 grey part)
+        phi_min_rad: 8.726646259971648e-4      # Phi_min = 0.05 deg (Fig. 13 top; bottom 0.25 deg)
         learning_rate_direction: 0.9           # Table A1 alpha_sigma, eq. (61)
         learning_rate_bias: 0.1                # Table A1 alpha_b, eq. (62)
         learning_rate_weights: 0.1             # Table A1 alpha_w, eq. (63)
+        # Eq. (63) is not unit-free: alpha_w carries angle / u_K^3. Table A1's 0.1 is read in
+        # the paper's degrees, so alpha_w,SI = 0.1 x pi/180 rad (in rad one step in h(u_K)
+        # would be up to ~7x the prediction error, divergent).
+        learning_rate_weights_unit_rad: 0.017453292519943295   # 1 deg, the unit of alpha_w
+        n_segments: 3                          # n_K of eqs. (59)-(60); knots 0.25, 0.5, 0.75
+        u_k_min: 0.25                          # least intensity u_K (first knot), table range
+        u_k_max: 1.0                           # largest intensity u_K (Section 4.2: u_K in [0, 1])
+        initial_width_rad: 9.42477796076938e-3 # initial h(u_k_max) = 0.54 deg (Section 4.1)
+        # Not in the paper: floor of h' in dh^-1/dw of eq. (63) (flat or falling segments),
+        # rad per unit u_K; ~8 % of the initial slope 0.72 deg per unit u_K.
+        min_slope_rad: 1.0e-3
+        # Not in the paper: kicks turning the normal less than this (0.02 deg, ~2.5 x the
+        # plant's default sensor noise of a difference) teach h but not sigma (61).
+        min_learning_motion_rad: 3.490658503988659e-4
+        max_reference_tilt_rad: 0.6981317007977318   # 40 deg workspace (Section 5); beyond: clamped
