@@ -133,12 +133,15 @@ class Graph:
 
 
 GRAPHS = {
-    # name: [(node name, executable, its own params file)], started in this order
+    # name: [(node name, executable, its own params file[, fixed -p overrides])], in start order
     "magnetic": [("plant_simulator", "plant_simulator", "plant_simulator.yaml"),
                  ("trajectory_planner", "trajectory_planner", "trajectory_planner.yaml"),
                  ("magnetic_controller", "magnetic_controller", "magnetic_controller.yaml")],
+    "sphere": [("plant_simulator", "plant_simulator", "plant_simulator.yaml",
+                ("actuator:=sphere",)),
+               ("sphere_controller", "sphere_controller", "sphere_controller.yaml")],
 }
-SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml"}
+SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml", "sphere": "sphere_actuator.yaml"}
 
 
 def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrides=()) -> list[str]:
@@ -160,8 +163,8 @@ def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrid
 def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrides=()) -> None:
     """Start every node of graph ``name`` in ``graph``; lock-step nodes follow /clock."""
     mode = "lockstep" if lockstep else "realtime"
-    for node_name, exe, own in GRAPHS[name]:
-        ov = list(overrides)
+    for node_name, exe, own, *fixed in GRAPHS[name]:
+        ov = [*(fixed[0] if fixed else ()), *overrides]
         ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
                   else f"use_sim_time:={'true' if lockstep else 'false'}")
         graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov))
