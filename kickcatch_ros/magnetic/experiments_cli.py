@@ -3,6 +3,8 @@
     kickcatch experiment kick-sweep    [--target M ...] [--voltages V ...]       Fig. 7
     kickcatch experiment kick-mismatch [--planned-voltage 50] [--applied V ...]  Fig. 8
     kickcatch experiment sigma-sweep   [--n-sigma S ...] [--transitions A:B ...] Figs. 9, 10
+    kickcatch experiment sphere-setpoint | sphere-tracking   sphere paper Figs. 13-15
+                                       (kickcatch_ros.sphere.control_cli)
 
 Plans with the CasADi/IPOPT planner and runs every plan through the plant and the
 controller in one process (the ROS graph's core and parameter files, no middleware).
@@ -197,7 +199,8 @@ def cmd_sigma_sweep(args) -> int:
 # --------------------------------------------------------------------- parser
 def add_subcommands(subparsers) -> argparse.ArgumentParser:
     """Add ``experiment {kick-sweep, kick-mismatch, sigma-sweep}`` to ``subparsers``."""
-    exp = subparsers.add_parser("experiment", help="Section 3.2 simulation study (Figs. 7-10)",
+    exp = subparsers.add_parser("experiment", help="Section 3.2 simulation study (Figs. 7-10); "
+                                "sphere-setpoint / sphere-tracking: the sphere's Section 5",
                                 description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = exp.add_subparsers(dest="experiment", required=True)
@@ -247,6 +250,8 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
     ss.add_argument("--fig10", type=int, nargs="*", default=[2, 20], metavar="S",
                     help="s values shown in Fig. 10 next to the polynomial (default 2 20)")
     ss.set_defaults(func=cmd_sigma_sweep)
+    from kickcatch_ros.sphere.control_cli import add_experiments as add_sphere
+    add_sphere(sub)
     return exp
 
 

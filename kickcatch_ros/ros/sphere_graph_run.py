@@ -1,0 +1,181 @@
+"""A Section 5 run through the ROS graph: plant_simulator and sphere_controller processes.
+
+:func:`run_graph` is the graph's counterpart of
+:func:`kickcatch_ros.sphere.control_experiments.run`: the same
+:class:`RunSpec`, the same parameter files, in lock-step (so the same kicks),
+but every sample crosses Fast DDS between two processes. The controller is
+started first and given the reference (latched topic) and any learned state
+(a JSON file) before the plant starts, so its first decision already sees
+them. A probe node records the kicks (``sphere/controller/kick``) and the
+measured normals; the run ends after ``duration_s`` of plant time.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Vector3, Vector3Stamped
+from kickcatch_interfaces.msg import SphereKick, SphereReference
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from kickcatch_ros.launch import Graph, node_args
+from kickcatch_ros.ros.convert import from_msg_time
+from kickcatch_ros.ros.sphere_controller_node import KICK_TOPIC, REFERENCE_QOS, REFERENCE_TOPIC
+from kickcatch_ros.ros.sphere_plant_node import TOPICS
+from kickcatch_ros.rosenv import isolated_env
+from kickcatch_ros.sphere.control_experiments import RunSpec
+
+DEEP = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class GraphRunError(RuntimeError):
+    pass
+
+
+def _p(name: str, value) -> str:
+    if isinstance(value, bool):
+        value = "true" if value else "false"
+    elif isinstance(value, (list, tuple)):
+        value = "[" + ",".join(repr(float(v)) for v in value) + "]"
+    return f"{name}:={value}"
+
+
+def _reference_msg(spec: RunSpec) -> SphereReference:
+    ref = spec.reference
+    msg = SphereReference(normal=[Vector3(x=float(n[0]), y=float(n[1]), z=float(n[2]))
+                                  for n in ref.normals])
+    if len(ref.times) > 1:
+        msg.t = [float(t) for t in ref.times]
+    ns = round(ref.start_s * 1e9)
+    msg.start_time.sec, msg.start_time.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    return msg
+
+
+class _Probe:
+    """Records kicks and measured normals; publishes the reference (latched)."""
+
+    def __init__(self, ctx):
+        self.node = rclpy.create_node("sphere_run_probe", context=ctx)
+        self.kicks: list[SphereKick] = []
+        self.normals: list[tuple[int, np.ndarray]] = []
+        self.node.create_subscription(SphereKick, KICK_TOPIC, self.kicks.append, DEEP)
+        self.node.create_subscription(Vector3Stamped, TOPICS["normal"], self._on_normal, DEEP)
+        self.pub_ref = self.node.create_publisher(SphereReference, REFERENCE_TOPIC, REFERENCE_QOS)
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_normal(self, msg: Vector3Stamped) -> None:
+        v = msg.vector
+        self.normals.append((from_msg_time(msg.header.stamp), np.array([v.x, v.y, v.z])))
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.node.destroy_node()
+
+
+def _wait(cond, timeout: float, what: str, node=None) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.02)
+    tail = "" if node is None else "; last lines: " + " | ".join(node.lines[-5:])
+    raise GraphRunError(f"timed out after {timeout:g} s waiting for {what}{tail}")
+
+
+def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float = 600.0,
+              trace_every: int = 10) -> dict:
+    """Run ``spec`` through the graph; the same result keys as control_experiments.run."""
+    wall = time.perf_counter()
+    env = isolated_env(env, keep_domain=True)
+    # the probe lives in this process: the same domain and localhost discovery as the nodes
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                           "AMENT_PREFIX_PATH") if k in env})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
+    probe = _Probe(ctx)
+    try:
+        ctl_over = [_p("use_sim_time", True),
+                    _p("reference", spec.reference.at(0.0).tolist())]
+        ctl_over += [_p(k, v) for k, v in spec.controller_params().items()]
+        if spec.state is not None:
+            path = Path(tmp.name) / "state.json"
+            path.write_text(json.dumps(spec.state))
+            ctl_over += [_p("state_file", str(path)), _p("load_state", True)]
+        plant_over = [_p("clock_mode", "lockstep")]
+        plant_over += [_p(k, v) for k, v in spec.plant_params().items()]
+        with Graph(env, echo=False) as g:
+            ctl = g.start("sphere_controller", "sphere_controller",
+                          node_args("sphere", "sphere_controller.yaml", g.env, (), ctl_over))
+            probe.pub_ref.publish(_reference_msg(spec))
+            _wait(lambda: any("reference:" in ln for ln in ctl.lines), 60.0,
+                  "the controller to take the reference", ctl)
+            plant = g.start("plant_simulator", "plant_simulator",
+                            node_args("sphere", "plant_simulator.yaml", g.env, (), plant_over))
+            end_ns = round(spec.duration_s * 1e9)
+            _wait(lambda: (probe.normals and probe.normals[-1][0] >= end_ns)
+                  or ctl.proc.poll() is not None or plant.proc.poll() is not None,
+                  timeout_s, f"{spec.duration_s:g} s of plant time", plant)
+            for node in (ctl, plant):
+                if node.proc.poll() is not None:
+                    raise GraphRunError(f"{node.name} exited: " + " | ".join(node.lines[-8:]))
+            rejected = [ln for ln in plant.lines if "pulse program rejected" in ln]
+    finally:
+        probe.close()
+        rclpy.shutdown(context=ctx)
+        tmp.cleanup()
+    return _result(spec, probe, rejected, end_ns, trace_every, time.perf_counter() - wall)
+
+
+def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trace_every: int,
+            wall: float) -> dict:
+    samples = sorted({ns: n for ns, n in probe.normals if ns < end_ns}.items())
+    sq = 0.0
+    trace: dict[str, list] = {"t": [], "n": [], "ref": []}
+    for k, (ns, n) in enumerate(samples):
+        ref = spec.reference.at(ns * 1e-9)
+        sq += float(np.sum((n[:2] - ref[:2]) ** 2))
+        if k % trace_every == 0:
+            trace["t"].append(ns * 1e-9)
+            trace["n"].append(n[:2].tolist())
+            trace["ref"].append(ref[:2].tolist())
+    kicks = [_kick_record(m) for m in probe.kicks
+             if m.kick and from_msg_time(m.header.stamp) < end_ns]
+    return {"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
+            "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "kicks": kicks,
+            "trace": trace, "tracking_mse": sq / max(len(samples), 1), "samples": len(samples),
+            "rejected": rejected, "state": None,
+            "final_phi_deg": (math.degrees(math.acos(min(1.0, float(
+                samples[-1][1] @ spec.reference.at(samples[-1][0] * 1e-9)))))
+                if samples else math.nan),
+            "wall_s": wall, "via": "ros graph"}
+
+
+def _kick_record(m: SphereKick) -> dict:
+    v = lambda x: [x.x, x.y]  # noqa: E731
+    return {"index": m.index, "t_decision": from_msg_time(m.decision_time) * 1e-9,
+            "t_settled": from_msg_time(m.header.stamp) * 1e-9, "action": m.action,
+            "u_k": m.intensity, "mode": m.mode, "phi_before_deg": math.degrees(m.phi),
+            "phi_after_deg": math.degrees(m.phi_after),
+            "psi_target_deg": math.degrees(m.psi_target),
+            "psi_pred_deg": math.degrees(m.psi_predicted),
+            "psi_achieved_deg": math.degrees(m.psi_achieved), "n0": v(m.normal_before),
+            "n1": v(m.normal_after), "ref": [m.reference.x, m.reference.y, m.reference.z],
+            "learned": m.learned, "timed_out": m.timed_out}
