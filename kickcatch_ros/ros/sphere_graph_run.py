@@ -147,11 +147,11 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
 def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trace_every: int,
             wall: float) -> dict:
     samples = sorted({ns: n for ns, n in probe.normals if ns < end_ns}.items())
-    sq = 0.0
+    sq = []
     trace: dict[str, list] = {"t": [], "n": [], "ref": []}
     for k, (ns, n) in enumerate(samples):
         ref = spec.reference.at(ns * 1e-9)
-        sq += float(np.sum((n[:2] - ref[:2]) ** 2))
+        sq.append(float(np.sum((n[:2] - ref[:2]) ** 2)))
         if k % trace_every == 0:
             trace["t"].append(ns * 1e-9)
             trace["n"].append(n[:2].tolist())
@@ -160,7 +160,9 @@ def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trac
              if m.kick and from_msg_time(m.header.stamp) < end_ns]
     return {"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
             "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "kicks": kicks,
-            "trace": trace, "tracking_mse": sq / max(len(samples), 1), "samples": len(samples),
+            "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
+            "sq_err": np.asarray(sq), "dt": (samples[1][0] - samples[0][0]) * 1e-9
+            if len(samples) > 1 else math.nan, "samples": len(samples),
             "rejected": rejected, "state": None,
             "final_phi_deg": (math.degrees(math.acos(min(1.0, float(
                 samples[-1][1] @ spec.reference.at(samples[-1][0] * 1e-9)))))

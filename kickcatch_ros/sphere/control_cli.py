@@ -90,14 +90,18 @@ def cmd_tracking(args) -> int:
                          duration_s=args.duration, a_max=args.a_max, f1=args.f1,
                          basic_phi_min_deg=args.basic_phi_min,
                          extended_phi_min_deg=args.extended_phi_min, fidelity=args.fidelity,
-                         seed=args.seed, runner=_runner(args), progress=_progress(args))
-    rows = [[r["label"], f"{r['phi_min_deg']:g}", f"{r['tracking_mse']:.3e}", str(r["kicks"]),
-             str(r["rejected"])] for r in out["rows"]]
+                         seed=args.seed, skip_s=args.skip, runner=_runner(args),
+                         progress=_progress(args))
+    rows = [[r["label"], f"{r['phi_min_deg']:g}", f"{r['tracking_mse']:.3e}",
+             f"{r['tracking_mse_after']:.3e}", str(r["kicks"]), str(r["rejected"])]
+            for r in out["rows"]]
     print(f"Fig. 15: eq. (64), A_max {out['a_max']:g}, f1 {out['f1_hz']:g} Hz, mismatch "
           f"{out['mismatch_deg']:g} deg, {out['duration_s']:g} s, {out['fidelity']} model"
           f"{' through the ROS graph' if args.ros else ''}")
-    print(_table(["controller", "Phi_min deg", "mean |e_xy|^2", "kicks", "rejected"], rows))
-    print(f"best basic / extended: {out['mse_ratio']:.2f} (paper: about 5)")
+    print(_table(["controller", "Phi_min deg", "mean |e_xy|^2",
+                  f"from {out['skip_s']:g} s", "kicks", "rejected"], rows))
+    print(f"best basic / extended: {out['mse_ratio']:.2f}, from {out['skip_s']:g} s on "
+          f"{out['mse_ratio_after']:.2f} (paper: about 5)")
     return _emit(args, out, [plot_tracking(out, args.out)], time.perf_counter() - wall)
 
 
@@ -135,4 +139,6 @@ def add_experiments(sub) -> None:
     tr.add_argument("--basic-phi-min", type=float, nargs="+", default=[0.05, 0.25, 0.5],
                     metavar="DEG", help="Phi_min of the basic runs; the best is compared")
     tr.add_argument("--extended-phi-min", type=float, default=0.05, help="deg")
+    tr.add_argument("--skip", type=float, default=5.0,
+                    help="s of the start left out of the second error (the approach from zero)")
     tr.set_defaults(func=cmd_tracking)

@@ -124,12 +124,13 @@ def kick_record(r: KickReport) -> dict:
 
 def run(spec: RunSpec, trace_every: int = 10) -> dict:
     """Run ``spec`` in-process. Returns kicks (kick_record list), trace (t, n, ref every
-    ``trace_every`` samples), tracking_mse (mean |n_xy - ref_xy|^2 over all samples,
-    measured normal), samples, rejected, state (the learned state at the end), wall_s."""
+    ``trace_every`` samples), sq_err (|n_xy - ref_xy|^2 per sample, measured normal),
+    tracking_mse (its mean), dt (s per sample), samples, rejected, state (the learned state
+    at the end), final_phi_deg, wall_s."""
     wall = time.perf_counter()
     plant, loop = make_plant(spec), make_loop(spec)
     trace: dict[str, list] = {"t": [], "n": [], "ref": []}
-    sq, k = 0.0, 0
+    sq, k = [], 0
     rejected, kicks = [], []
     last = None
     while plant.t < spec.duration_s - 1e-12:
@@ -137,7 +138,7 @@ def run(spec: RunSpec, trace_every: int = 10) -> dict:
         t_ns = int(round(m.t * 1e9))
         out = loop.step(t_ns, m.normal)
         ref = loop.reference.at(t_ns * 1e-9)
-        sq += float(np.sum((m.normal[:2] - ref[:2]) ** 2))
+        sq.append(float(np.sum((m.normal[:2] - ref[:2]) ** 2)))
         if k % trace_every == 0:
             trace["t"].append(m.t)
             trace["n"].append(m.normal[:2].tolist())
@@ -154,7 +155,8 @@ def run(spec: RunSpec, trace_every: int = 10) -> dict:
             kicks.append(kick_record(out.report))
     return {"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
             "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "kicks": kicks,
-            "trace": trace, "tracking_mse": sq / max(k, 1), "samples": k, "rejected": rejected,
+            "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
+            "sq_err": np.asarray(sq), "dt": plant.dt, "samples": k, "rejected": rejected,
             "state": loop.ctrl.state_dict(), "final_phi_deg": _final_phi(last, loop),
             "wall_s": time.perf_counter() - wall}
 
@@ -240,12 +242,14 @@ def setpoint_study(table: str, *, phi_min_deg=(0.05, 0.25), mismatch_deg=(0.0, 1
 def tracking_study(table: str, *, mismatch_deg: float = 33.0, duration_s: float = 50.0,
                    a_max: float = 0.44, f1: float = 0.02, basic_phi_min_deg=(0.05, 0.25, 0.5),
                    extended_phi_min_deg: float = 0.05, fidelity: str = "discrete", seed: int = 1,
-                   runner=None, progress=None) -> dict:
+                   skip_s: float = 5.0, runner=None, progress=None) -> dict:
     """Eq. (64) from zero rotation with a kick-direction mismatch; basic (best Phi_min) vs extended.
 
     Returns rows (label, mode, phi_min_deg, tracking_mse (mean over samples of
-    |n_xy - ref_xy|^2, measured normal), kicks, rejected), best_basic, extended,
-    mse_ratio (best basic / extended; the paper: ~5) and runs.
+    |n_xy - ref_xy|^2, measured normal), tracking_mse_after (the same from
+    ``skip_s`` on: without the approach from zero rotation to the reference's
+    start at (A_max, 0)), kicks, rejected), best_basic, extended, mse_ratio
+    (best basic / extended; the paper: ~5), mse_ratio_after, and runs.
     """
     runner = runner or run
     ref = Reference.eq64(a_max, f1, duration_s)
@@ -257,16 +261,21 @@ def tracking_study(table: str, *, mismatch_deg: float = 33.0, duration_s: float 
     for spec in specs:
         r = runner(spec)
         runs.append(r)
+        sq = np.asarray(r["sq_err"])
+        after = sq[int(round(skip_s / r["dt"])):]
         rows.append({"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
-                     "tracking_mse": r["tracking_mse"], "kicks": len(r["kicks"]),
-                     "rejected": len(r["rejected"])})
+                     "tracking_mse": r["tracking_mse"],
+                     "tracking_mse_after": float(np.mean(after)) if after.size else math.nan,
+                     "kicks": len(r["kicks"]), "rejected": len(r["rejected"])})
         if progress:
             progress(rows[-1])
     basic = min((r for r in rows if r["mode"] == "basic"), key=lambda r: r["tracking_mse"])
     ext = rows[-1]
     return {"a_max": a_max, "f1_hz": f1, "mismatch_deg": mismatch_deg, "duration_s": duration_s,
-            "fidelity": fidelity, "rows": rows, "best_basic": basic, "extended": ext,
-            "mse_ratio": basic["tracking_mse"] / ext["tracking_mse"], "runs": runs}
+            "fidelity": fidelity, "skip_s": skip_s, "rows": rows, "best_basic": basic,
+            "extended": ext, "mse_ratio": basic["tracking_mse"] / ext["tracking_mse"],
+            "mse_ratio_after": basic["tracking_mse_after"] / ext["tracking_mse_after"],
+            "runs": runs}
 
 
 # --- figures ---------------------------------------------------------------------------------------
