@@ -3,11 +3,12 @@
     kickcatch run <exe> [--ros-args ...]     start a node as ros2run would
     kickcatch equilibria --setup N [--json]  equilibria of F_pm(z) - m g
     kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
-    kickcatch launch magnetic [--lockstep]   the magnetic graph, a process per node
+    kickcatch launch magnetic|sphere [--lockstep]   a node graph, a process per node
     kickcatch demo                           the main job (see README)
     kickcatch experiment kick-sweep|kick-mismatch|sigma-sweep [--json]   Figs. 7-10
     kickcatch sphere pull-in|kick|optimise-pulses|offsets|width-curve|primitives [--json]
     kickcatch bag record|play|info|export|plot   rosbag2 (MCAP) bags
+    kickcatch reproduce [--out DIR] [--quick] [--only NAME ...] [--json]   claims vs this model
 
 With ``--json`` a command's last stdout line is one JSON object.
 Heavy modules are imported inside each command so ``--help`` stays fast.
@@ -111,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     lib.set_defaults(func=cmd_plan_library)
 
     launch = sub.add_parser("launch", help="start a node graph, each node in its own process")
-    launch.add_argument("graph", choices=["magnetic"])
+    launch.add_argument("graph", choices=["magnetic", "sphere"])
     mode = launch.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="sim time, the plant publishes /clock")
     mode.add_argument("--realtime", action="store_true", help="wall clock (default)")
@@ -129,6 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--kick-voltage", type=float, default=None,
                       help="piezo peak voltage U_p for moves from rest, V (default: as planned)")
     demo.add_argument("--quiet", action="store_true", help="do not echo the nodes' logs")
+    demo.add_argument("--no-sphere", action="store_true",
+                      help="skip the sphere setpoint run after the tour")
     demo.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
     demo.add_argument("--out", default="out/demo", help="directory for the summary JSON")
     demo.add_argument("--json", action="store_true", help="last line: one JSON object")
@@ -137,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_bag(sub)
     from kickcatch_ros.magnetic.experiments_cli import add_subcommands as add_experiments
     add_experiments(sub)
+    from kickcatch_ros.reproduce import add_subcommand as add_reproduce
+    add_reproduce(sub)
     return parser
 
 

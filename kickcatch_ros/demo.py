@@ -5,6 +5,13 @@ Default: the kick-and-catch tour. ``plant_simulator`` (lock-step),
 the ``tour`` client moves the proof mass rest -> 2.5 mm (kick) -> 5 mm ->
 2.5 mm -> rest, printing a table and writing plots.
 
+Then a short sphere setpoint run (Section 5.1) through ``plant_simulator``
+(sphere, discrete model, 12 deg kick-direction error) and ``sphere_controller``
+in lock-step: the extended controller learns the kick directions while it
+drives the mirror normal to [0.01, 0.02, 0.9997]; a table of its kicks is
+printed (``--no-sphere`` skips it). Its probe node is the only rclpy in
+this process.
+
 ``--open-loop``: ``plant_simulator`` and ``open_loop_kick`` only; one kick with
 the coils off, and where it landed the proof mass.
 """
@@ -76,9 +83,47 @@ def run_tour(args: argparse.Namespace) -> int:
     print(f"  bag (rosbag2, MCAP): {bag}  -> kickcatch bag info {bag}")
     doc["bag"] = str(bag)
     print(f"  wall time {doc['wall_time_s']:.1f} s; {'all transitions succeeded' if doc['success'] else 'FAILED'}")
+    ok = rc == 0 and doc["success"]
+    if not getattr(args, "no_sphere", False):
+        doc["sphere"] = run_sphere(out, env)
+        ok = ok and doc["sphere"]["success"]
+        summary.write_text(json.dumps(doc, indent=2))
     if args.json:
         print(json.dumps(doc))
-    return 0 if (rc == 0 and doc["success"]) else 1
+    return 0 if ok else 1
+
+
+def run_sphere(out: Path, env: dict[str, str], duration_s: float = 1.5,
+               mismatch_deg: float = 12.0) -> dict:
+    """The sphere part: extended setpoint control through the graph; prints its kick table."""
+    from kickcatch_ros.ros.sphere_graph_run import run_graph
+    from kickcatch_ros.sphere.control_experiments import RunSpec, control_table
+    from kickcatch_ros.sphere.params import load_sphere
+
+    print(f"\n== demo: sphere setpoint through plant_simulator (sphere, discrete model, "
+          f"{mismatch_deg:g} deg kick-direction error) and sphere_controller (extended), lock-step",
+          flush=True)
+    table = str(control_table(load_sphere()))
+    spec = RunSpec("extended", "extended", 0.05, mismatch_deg, duration_s, "discrete", table)
+    r = run_graph(spec, env)
+    r.pop("trace")
+    print(sphere_table(r["kicks"]))
+    last = r["kicks"][-1]["phi_after_deg"] if r["kicks"] else float("nan")
+    r["success"] = bool(r["kicks"]) and last <= spec.phi_min_deg and not r["rejected"]
+    print(f"  {len(r['kicks'])} kicks, then at rest {last:.4f} deg from the reference "
+          f"(Phi_min {spec.phi_min_deg:g} deg); graph wall time {r['wall_s']:.1f} s")
+    (out / "sphere_setpoint.json").write_text(json.dumps(r, indent=2))
+    return r
+
+
+def sphere_table(kicks: list[dict]) -> str:
+    """One line per kick: action, intensity, error before and after, widths (deg)."""
+    lines = [" kick  action   u_K   Phi before  Phi after  Psi predicted  Psi achieved  (deg)"]
+    for k in kicks:
+        lines.append(f"{k['index']:5d}  {k['action']:6d}  {k['u_k']:.3f}  {k['phi_before_deg']:10.4f}"
+                     f"  {k['phi_after_deg']:9.4f}  {k['psi_pred_deg']:13.4f}  "
+                     f"{k['psi_achieved_deg']:12.4f}")
+    return "\n".join(lines)
 
 
 def run_open_loop(args: argparse.Namespace) -> int:

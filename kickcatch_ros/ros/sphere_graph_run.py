@@ -66,6 +66,7 @@ class _Probe:
         self.node = rclpy.create_node("sphere_run_probe", context=ctx)
         self.kicks: list[SphereKick] = []
         self.normals: list[tuple[int, np.ndarray]] = []
+        self.walls: list[float] = []      # monotonic s at each received normal
         self.node.create_subscription(SphereKick, KICK_TOPIC, self.kicks.append, DEEP)
         self.node.create_subscription(Vector3Stamped, TOPICS["normal"], self._on_normal, DEEP)
         self.pub_ref = self.node.create_publisher(SphereReference, REFERENCE_TOPIC, REFERENCE_QOS)
@@ -78,6 +79,7 @@ class _Probe:
     def _on_normal(self, msg: Vector3Stamped) -> None:
         v = msg.vector
         self.normals.append((from_msg_time(msg.header.stamp), np.array([v.x, v.y, v.z])))
+        self.walls.append(time.monotonic())
 
     def _spin(self) -> None:
         while not self._stop.is_set():
@@ -167,7 +169,8 @@ def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trac
             "final_phi_deg": (math.degrees(math.acos(min(1.0, float(
                 samples[-1][1] @ spec.reference.at(samples[-1][0] * 1e-9)))))
                 if samples else math.nan),
-            "wall_s": wall, "via": "ros graph"}
+            "wall_s": wall, "via": "ros graph",
+            "loop_wall_s": probe.walls[-1] - probe.walls[0] if len(probe.walls) > 1 else math.nan}
 
 
 def _kick_record(m: SphereKick) -> dict:
