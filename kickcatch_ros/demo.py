@@ -106,7 +106,7 @@ def run_sphere(out: Path, env: dict[str, str], duration_s: float = 1.5,
     table = str(control_table(load_sphere()))
     spec = RunSpec("extended", "extended", 0.05, mismatch_deg, duration_s, "discrete", table)
     r = run_graph(spec, env)
-    r.pop("trace")
+    r.pop("trace"), r.pop("sq_err")
     print(sphere_table(r["kicks"]))
     last = r["kicks"][-1]["phi_after_deg"] if r["kicks"] else float("nan")
     r["success"] = bool(r["kicks"]) and last <= spec.phi_min_deg and not r["rejected"]

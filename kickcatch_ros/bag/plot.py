@@ -5,9 +5,10 @@
   squared coil currents sum_k i_k^2 (mA^2), from ``magnetic/position`` and
   ``magnetic/currents`` (any namespace). Time is the sample stamp
   (``header.stamp``), relative to the first sample.
-- Rotating sphere: the sphere is not part of the graph yet; without topics
-  under ``sphere/`` the figure says so, with them each numeric field of those
-  topics is drawn over time.
+- Rotating sphere, laid out as Figures 13-15 of Olbrich et al. 2022: top the
+  measured mirror normal's (x_sn, y_sn) path (``sphere/normal``) with the rest
+  after each kick and the reference (``sphere/controller/kick``), bottom the
+  squared error angle Phi^2 after each kick.
 
 Each figure is written as PDF and PNG (300 dpi), single-column size.
 """
@@ -21,7 +22,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from kickcatch_ros.bag.export import flatten  # noqa: E402
 from kickcatch_ros.bag.reader import Bag  # noqa: E402
 
 STYLE = {"font.family": "serif", "font.size": 8, "axes.labelsize": 8, "legend.fontsize": 7,
@@ -86,26 +86,38 @@ def plot_magnetic(bag: Bag, out_dir: Path) -> dict:
 
 
 def plot_sphere(bag: Bag, out_dir: Path) -> dict:
-    """Numeric fields of ``sphere/`` topics, or a placeholder saying there are none."""
-    topics = sorted(t for t in bag.topics() if "/sphere/" in t or t.startswith("sphere/"))
-    if not topics:
-        return _placeholder(out_dir, "sphere", "no sphere topics in this bag")
+    """Figs. 13-15 style: the measured normal's (x_sn, y_sn) path with the kicks' rests and the
+    reference, and the squared error angle after each kick; {status, files, samples, kicks}."""
+    topics = bag.topics()
+    normal, kick = _find(topics, "sphere/normal"), _find(topics, "sphere/controller/kick")
+    if normal is None and kick is None:
+        return _placeholder(out_dir, "sphere", "no sphere topics (sphere/normal, "
+                            "sphere/controller/kick) in this bag")
+    kicks = [bag.decode(m) for m in bag.messages([kick])] if kick else []
+    kicks = [k for k in kicks if k.kick]
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(len(topics), 1, sharex=True, squeeze=False,
-                                 figsize=(SIZE[0], 1.4 * len(topics)))
-        for ax, topic in zip(axes[:, 0], topics):
-            rows = [(m.log_time_ns * 1e-9, flatten(bag.decode(m))) for m in bag.messages([topic])]
-            keys = [k for k, v in rows[0][1].items()
-                    if isinstance(v, (int, float)) and "stamp" not in k] if rows else []
-            t = np.array([r[0] for r in rows])
-            for k in keys:
-                ax.plot(t - t[0], [r[1].get(k, np.nan) for r in rows], label=k)
-            ax.set_title(topic, fontsize=7)
-            if keys:
-                ax.legend(loc="best")
-        axes[-1, 0].set_xlabel(r"time $t$ / s")
+        fig, (ax_n, ax_e) = plt.subplots(2, 1, figsize=(SIZE[0], 2 * SIZE[1]))
+        n = 0
+        if normal is not None:
+            _, xy = _series(bag, normal, lambda m: (m.vector.x, m.vector.y))
+            n = len(xy)
+            if n:
+                xy = np.stack(xy)
+                ax_n.plot(xy[:, 0], xy[:, 1], color="0.55", lw=0.5, label="measured normal")
+        if kicks:
+            rest = np.array([[k.normal_after.x, k.normal_after.y] for k in kicks])
+            ref = np.array([[k.reference.x, k.reference.y] for k in kicks])
+            ax_n.plot(rest[:, 0], rest[:, 1], "o", color="tab:blue", ms=2, label="rest after a kick")
+            ax_n.plot(ref[:, 0], ref[:, 1], "x--", color="k", lw=0.7, ms=5, label="reference")
+            ax_e.semilogy(np.arange(1, len(kicks) + 1), [k.phi_after ** 2 for k in kicks], "o-",
+                          color="tab:blue", ms=2)
+        ax_n.set(xlabel=r"$x_{sn}$", ylabel=r"$y_{sn}$")
+        ax_n.set_aspect("equal", adjustable="datalim")
+        ax_n.legend(loc="best")
+        ax_e.set(xlabel="kick", ylabel=r"$\Phi^2$ after the kick / rad$^2$")
         files = _save(fig, out_dir, "sphere")
-    return {"status": "plotted", "files": files, "topics": topics}
+    return {"status": "plotted", "files": files, "samples": int(n), "kicks": len(kicks),
+            "topics": [t for t in (normal, kick) if t]}
 
 
 def _placeholder(out_dir: Path, stem: str, text: str) -> dict:
