@@ -16,8 +16,9 @@ Reference: ``sphere/reference`` (SphereReference, latched), constant or
 time-varying; the ``reference`` parameter until one arrives. Services:
 ``~/save_state`` (SaveControllerState), ``~/reset_state`` (std_srvs/Trigger),
 ``~/set_mode`` (SetControllerMode: basic | extended, learned state kept).
-A steady-clock watchdog: no measurement for ``stale_timeout_s`` -> no kick
-(the rest window is dropped) and an ERROR diagnostic until data return.
+A steady-clock watchdog: no measurement for ``stale_timeout_s`` -> an ERROR
+diagnostic until data return and, in real time, no kick (the rest window is
+dropped; under sim time plant time stops with the samples, so the window is kept).
 """
 from __future__ import annotations
 
@@ -95,6 +96,7 @@ class SphereControllerNode(Node):
         self._last_ns: int | None = None
         self._last_wall: float | None = None
         self._stale = False
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._last_report: KickReport | None = None
         self._warned_clamp = False
         self.step_us = 0.0
@@ -223,14 +225,25 @@ class SphereControllerNode(Node):
 
     # ------------------------------------------------------------ watchdog
     def check_stale(self) -> None:
-        """No measurement for stale_timeout_s (steady clock) -> no kick, ERROR."""
+        """No measurement for stale_timeout_s (steady clock) -> ERROR; in real time also no kick.
+
+        Under sim time (lock-step) plant time stops with the samples, so a wall-clock pause
+        only means a slow plant: it is reported, but the rest window is kept, which keeps a
+        lock-step run independent of wall time. A real gap shows in the stamps
+        (``sphere.loop.max_gap_s``) either way.
+        """
         if self._last_wall is None or self._stale:
             return
         age = time.monotonic() - self._last_wall
         if age > self.p["stale_timeout_s"]:
             self._stale = True
-            self.loop.interrupt(f"no measurement for {age:.3f} s")
-            self.get_logger().error(f"no measurement for {age:.3f} s: no kick until data return")
+            if self._sim_time:
+                self.get_logger().warn(f"no measurement for {age:.3f} s wall (sim time: the "
+                                       "plant is slow or stopped)", throttle_duration_sec=5.0)
+            else:
+                self.loop.interrupt(f"no measurement for {age:.3f} s")
+                self.get_logger().error(f"no measurement for {age:.3f} s: no kick until data "
+                                        "return")
             self.publish_diagnostics()
 
     def publish_diagnostics(self) -> None:

@@ -121,7 +121,8 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
             path = Path(tmp.name) / "state.json"
             path.write_text(json.dumps(spec.state))
             ctl_over += [_p("state_file", str(path)), _p("load_state", True)]
-        plant_over = [_p("clock_mode", "lockstep")]
+        # a generous handshake: a stalled controller must not let the plant step without it
+        plant_over = [_p("clock_mode", "lockstep"), _p("lockstep.handshake_timeout_s", 10.0)]
         plant_over += [_p(k, v) for k, v in spec.plant_params().items()]
         with Graph(env, echo=False) as g:
             ctl = g.start("sphere_controller", "sphere_controller",
@@ -165,12 +166,20 @@ def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trac
             "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
             "sq_err": np.asarray(sq), "dt": (samples[1][0] - samples[0][0]) * 1e-9
             if len(samples) > 1 else math.nan, "samples": len(samples),
-            "rejected": rejected, "state": None,
+            "rejected": rejected, "state": None, "kick_running_at_end": _running_at_end(probe, end_ns),
             "final_phi_deg": (math.degrees(math.acos(min(1.0, float(
                 samples[-1][1] @ spec.reference.at(samples[-1][0] * 1e-9)))))
                 if samples else math.nan),
             "wall_s": wall, "via": "ros graph",
             "loop_wall_s": probe.walls[-1] - probe.walls[0] if len(probe.walls) > 1 else math.nan}
+
+
+def _running_at_end(probe: _Probe, end_ns: int) -> bool:
+    """Whether a kick decided before the end had not come to rest by then."""
+    done = {from_msg_time(m.decision_time) for m in probe.kicks
+            if m.kick and from_msg_time(m.header.stamp) < end_ns}
+    return any(from_msg_time(m.decision_time) < end_ns and from_msg_time(m.decision_time) not in done
+               for m in probe.kicks if m.kick)
 
 
 def _kick_record(m: SphereKick) -> dict:

@@ -158,6 +158,7 @@ def run(spec: RunSpec, trace_every: int = 10) -> dict:
             "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
             "sq_err": np.asarray(sq), "dt": plant.dt, "samples": k, "rejected": rejected,
             "state": loop.ctrl.state_dict(), "final_phi_deg": _final_phi(last, loop),
+            "kick_running_at_end": loop.pending is not None,
             "wall_s": time.perf_counter() - wall}
 
 
@@ -168,13 +169,15 @@ def _final_phi(m, loop: KickLoop) -> float:
     return math.degrees(math.acos(min(1.0, float(m.normal @ loop.reference.at(m.t)))))
 
 
-def converged_after(kicks: list[dict], phi_min_deg: float, run_end_s: float) -> int | None:
-    """Kicks until the controller rests for good: the count up to the last kick if the error
-    after it is within Phi_min (it then rests to the end); None if it never settles so."""
+def converged_after(run_result: dict, phi_min_deg: float) -> int | None:
+    """Kicks until the controller rests for good: the number of kicks if the error after the
+    last one is within Phi_min and no kick runs at the end (it rested to the end); else None."""
+    kicks = run_result["kicks"]
+    if run_result.get("kick_running_at_end"):
+        return None
     if not kicks:
         return 0
-    last = kicks[-1]
-    return len(kicks) if last["phi_after_deg"] <= phi_min_deg + 1e-12 else None
+    return len(kicks) if kicks[-1]["phi_after_deg"] <= phi_min_deg + 1e-12 else None
 
 
 # --- pre-learning ----------------------------------------------------------------------------------
@@ -229,7 +232,7 @@ def setpoint_study(table: str, *, phi_min_deg=(0.05, 0.25), mismatch_deg=(0.0, 1
                 errs = [k["phi_after_deg"] for k in r["kicks"]]
                 rows.append({"label": label, "mode": mode, "phi_min_deg": phi, "mismatch_deg": mis,
                              "kicks": len(errs), "errors_deg": errs,
-                             "converged_after": converged_after(r["kicks"], phi, duration_s),
+                             "converged_after": converged_after(r, phi),
                              "final_phi_deg": r["final_phi_deg"], "rejected": len(r["rejected"])})
                 if progress:
                     progress(rows[-1])
