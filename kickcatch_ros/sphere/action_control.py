@@ -141,7 +141,10 @@ def wrap_angle(x: float) -> float:
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> float:
     """Angle (rad, [0, pi]) between 3-D vectors, accurate for tiny angles."""
-    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+    cx = a[1] * b[2] - a[2] * b[1]          # the cross product by hand: np.cross costs ~30 us
+    cy = a[2] * b[0] - a[0] * b[2]
+    cz = a[0] * b[1] - a[1] * b[0]
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), float(a @ b))
 
 
 def error_angles(n: Sequence[float], ref: np.ndarray) -> tuple[float, float]:
