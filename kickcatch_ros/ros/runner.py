@@ -43,6 +43,12 @@ def run_node(make: Callable[[], Node], name: str, args=None,
         return 0 if rc is None else rc
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0 if body is spin else 130
+    except RuntimeError:
+        # SIGINT during EventsExecutor.spin_once shuts the context down under it, and it
+        # raises a bare pybind11 RuntimeError instead of ExternalShutdownException
+        if rclpy.ok():
+            raise
+        return 0 if body is spin else 130
     except SettingsError as exc:
         print(f"{name}: parameter error: {exc}", file=sys.stderr)
         return 2

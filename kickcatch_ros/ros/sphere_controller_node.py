@@ -145,7 +145,7 @@ class SphereControllerNode(Node):
         self._last_ns, self._last_wall = ns, time.monotonic()
         if self._stale:
             self._stale = False
-            self.get_logger().info("measurements back")
+            self.get_logger().info("measurements back", throttle_duration_sec=5.0)
         t0 = time.perf_counter()
         out = self.loop.step(ns, [msg.vector.x, msg.vector.y, msg.vector.z])
         self.step_us = (time.perf_counter() - t0) * 1e6
