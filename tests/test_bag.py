@@ -441,3 +441,66 @@ def test_recorder_matches_publisher_qos_and_records_best_effort_offers(tmp_path,
     topic = Bag(tmp_path / "q").topics()["/qos_probe"]
     assert topic.message_count == 20
     assert sorted(q["reliability"] for q in topic.offered_qos) == ["best_effort", "reliable"]
+
+
+def test_recorder_takes_a_latched_message_from_a_publisher_found_after_it_subscribed(
+        tmp_path, ros_context):
+    """A topic seen first through a subscriber only (volatile request); the latched publisher
+    that appears later still hands its message over, exactly once (live, or through the
+    transient-local resubscription; which one is DDS timing: resubscribe_reason below)."""
+    from rclpy.qos import DurabilityPolicy
+    from std_msgs.msg import Int32
+    node = rclpy.create_node("latch_probe", context=ros_context)
+    node.create_subscription(Int32, "/latch_probe", lambda m: None, QoSProfile(depth=10))
+    with Graph(dict(os.environ), echo=False) as graph:
+        rec = graph.start("rec", "recorder", recorder_args(tmp_path / "l", use_sim_time=False,
+                                                           topics="/latch_probe"))
+        assert wait_until(lambda: has_lines(rec, "recording /latch_probe"), 30.0), rec.lines[-5:]
+        assert "0 publishers" in next(ln for ln in rec.lines if "recording /latch_probe" in ln)
+        pub = node.create_publisher(Int32, "/latch_probe", QoSProfile(
+            depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        pub.publish(Int32(data=7))   # live if the volatile reader matched in time, else latched
+        assert wait_until(lambda: has_lines(rec, "matched /latch_probe"), 30.0)
+        time.sleep(0.5)
+        os.killpg(rec.proc.pid, signal.SIGINT)
+        assert rec.proc.wait(30) == 0
+    node.destroy_node()
+    bag = Bag(tmp_path / "l")
+    assert [bag.decode(m).data for m in bag.messages(["/latch_probe"])] == [7]
+
+
+def test_sim_time_recorder_keeps_latched_messages_from_before_the_first_clock(
+        tmp_path, ros_context):
+    """rosbag2 drops what comes before the first /clock; a latched input is kept, stamped with
+    the first /clock's time, and ordinary messages from before it are counted as skipped."""
+    from rclpy.qos import DurabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Int32
+    node = rclpy.create_node("latch_clock_probe", context=ros_context)
+    latched = node.create_publisher(Int32, "/latched_input", QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    plain = node.create_publisher(Int32, "/plain_input", QoSProfile(depth=10))
+    clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+    latched.publish(Int32(data=3))
+    with Graph(dict(os.environ), echo=False) as graph:
+        rec = graph.start("rec", "recorder", recorder_args(
+            tmp_path / "c", topics="/latched_input,/plain_input,/clock"))
+        assert wait_until(lambda: has_lines(rec, "matched /latched_input", "matched /plain_input")
+                          and plain.get_subscription_count() > 0, 30.0), rec.lines[-5:]
+        time.sleep(0.5)                               # the latched sample is in by now
+        plain.publish(Int32(data=1))                  # before any /clock: skipped
+        time.sleep(0.3)
+        for k in range(1, 4):
+            c = Clock()
+            c.clock.sec = k
+            clock.publish(c)
+            time.sleep(0.1)
+        time.sleep(0.3)
+        os.killpg(rec.proc.pid, signal.SIGINT)
+        assert rec.proc.wait(30) == 0
+        summary = last_json(rec.lines)
+    node.destroy_node()
+    bag = Bag(tmp_path / "c")
+    got = [(m.log_time_ns, bag.decode(m).data) for m in bag.messages(["/latched_input"])]
+    assert got == [(1_000_000_000, 3)]
+    assert summary["skipped_before_clock"] == {"/plain_input": 1}

@@ -197,3 +197,17 @@ def test_cli_reports_with_json_and_plots(tmp_path):
     assert (tmp_path / "fig" / "magnetic_actuator.pdf").stat().st_size > 1000
     for sub in ("record", "play", "info", "export", "plot"):
         assert subprocess.run(cli + [sub, "--help"], capture_output=True).returncode == 0
+
+
+def test_resubscribe_reason_latches_only_while_nothing_was_received():
+    from kickcatch_ros.bag import qos
+    volatile = qos.request_for([], 1000)                    # subscribed before any publisher
+    latched = [qos.profile(durability="transient_local")]
+    assert volatile["durability"] == "volatile"
+    assert qos.resubscribe_reason(volatile, latched, received=0) == "transient local"
+    assert qos.resubscribe_reason(volatile, latched, received=1) is None   # no duplicates
+    mixed = latched + [qos.profile()]
+    assert qos.resubscribe_reason(volatile, mixed, received=0) is None     # not all latched
+    assert qos.resubscribe_reason(qos.request_for(latched, 10), latched, 0) is None
+    best = [qos.profile(reliability="best_effort")]
+    assert qos.resubscribe_reason(volatile, best, received=5) == "best effort"

@@ -63,23 +63,23 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
                            ros_args(use_sim_time=True, library_file=str(library)))
             assert wait_until(lambda: goal_pub.get_subscription_count() >= 1 and clock, 60.0)
             now = clock[-1]
-            # latched: a subscriber that matches late still gets it; 0.5 s of plant time
-            # (lock-step: several seconds of wall time) for it to arrive before it is due
-            start = now + 500_000_000
+            # latched: a subscriber that matches late still gets it; 2 s of plant time
+            # (lock-step: 1-4 s of wall time) for it to arrive before it is due
+            start = now + 2_000_000_000
             goal = MoveGoal(goal_index=1, kick_voltage=math.nan, start_time=to_msg_time(start))
             goal.header.stamp = to_msg_time(now)
             goal_pub.publish(goal)
             assert wait_until(lambda: clock and clock[-1] > start + 80_000_000, 120.0)
             os.killpg(rec.proc.pid, signal.SIGINT)
             assert rec.proc.wait(30) == 0, rec.lines[-10:]
-            ctl_lines = list(ctl0.lines)
+            ctl_lines, rec_lines = list(ctl0.lines), list(rec.lines)
             assert any("from the goal topic" in ln for ln in ctl_lines), ctl_lines[-10:]
     finally:
         spin.stop()
         probe.destroy_node()
     bag = Bag(bag_dir)
     want = by_stamp(bag, COIL)
-    assert len(by_stamp(bag, GOAL)) == 1
+    assert len(by_stamp(bag, GOAL)) == 1, [ln for ln in rec_lines if "goal" in ln or "{" in ln]
     assert not any("goal topic:" in ln for ln in ctl_lines), ctl_lines   # on time, not dropped
     # the move happened: the recorded commands drive the coils
     volts = [bag.decode(m).voltage for m in bag.messages([COIL])]
@@ -103,6 +103,7 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
             summary = last_json(rep.lines)
             wait_until(lambda: len(got[COIL]) >= len(want), 10.0)
             assert ctl.proc.poll() is None
+            replay_ctl_lines = list(ctl.lines)
     finally:
         spin.stop()
         sink.destroy_node()
@@ -115,4 +116,4 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
     compared = [s for s in want if s >= first]
     assert len(compared) > 0.9 * len(want)
     for stamp in compared:                              # bit for bit
-        assert replayed.get(stamp) == want[stamp], stamp
+        assert replayed.get(stamp) == want[stamp], (stamp, replay_ctl_lines[-6:], summary)

@@ -100,6 +100,22 @@ def request_for(offers: list[dict], depth: int) -> dict:
                    durability="transient_local" if latched else "volatile")
 
 
+def resubscribe_reason(request: dict, offers: list[dict], received: int) -> str | None:
+    """Why a recording subscription must be made anew for the current offers, or None.
+
+    ``best effort``: a best-effort publisher appeared under a reliable request (it would
+    never match). ``transient local``: the topic was subscribed before any publisher was
+    known (volatile) and every publisher is latched; resubscribing takes their history,
+    which is only safe while nothing was received (else it would be written twice).
+    """
+    if request["reliability"] == "reliable" and any(o["reliability"] != "reliable" for o in offers):
+        return "best effort"
+    if (request["durability"] != "transient_local" and received == 0
+            and request_for(offers, 1)["durability"] == "transient_local"):
+        return "transient local"
+    return None
+
+
 def offer_for(recorded: list[dict], depth: int) -> dict:
     """Publisher profile for replay (rosbag2 adapt_offer_to_recorded_offers).
 

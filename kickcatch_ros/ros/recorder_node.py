@@ -11,7 +11,9 @@ if a best-effort publisher appears later.
 
 Record time: ROS (wall) time at arrival, or with ``use_sim_time`` the last
 /clock value received; as in rosbag2, nothing is written before the first
-/clock (those messages are counted as received, not written). The bag is
+/clock (those messages are counted as received, not written), except latched
+(transient-local) messages: they are a run's inputs (a goal, a reference) and
+are written with the first /clock's time. The bag is
 written by :class:`kickcatch_ros.bag.BagWriter`; SIGINT/SIGTERM close it
 completely, and after SIGKILL every closed split and every finished chunk of
 the open one is on disk (chunks are ended every ``chunk_flush_period_s``).
@@ -135,6 +137,7 @@ class Recorder(Node):
         self.requests: dict[str, dict] = {}
         self.matched: set[str] = set()
         self.skipped: dict[str, int] = {}     # received before the first /clock
+        self._held: list = []                  # latched messages before the first /clock
         self.ignored: set[str] = set()
         self._clock: int | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -203,12 +206,13 @@ class Recorder(Node):
         topic = self.writer.topics[name]
         if offers and offers != topic.offered_qos:
             topic.offered_qos = offers
-        if (self.requests[name]["reliability"] == "reliable"
-                and any(o["reliability"] != "reliable" for o in offers)):
+        why = bagqos.resubscribe_reason(self.requests[name], offers, topic.received)
+        if why is not None:
             self.destroy_subscription(self.subs.pop(name))
             self.matched.discard(name)
             self.get_logger().warn(f"{name}: a best-effort publisher appeared; resubscribing "
-                                   "best effort")
+                                   "best effort" if why == "best effort" else
+                                   f"{name}: latched publishers; resubscribing transient local")
             request = bagqos.request_for(offers, self.p["qos_depth"])
             self.requests[name] = request
             self.subs[name] = self.create_subscription(message_class(topic.type), name,
@@ -218,6 +222,13 @@ class Recorder(Node):
     # ------------------------------------------------------------ recording
     def _on_clock(self, data: bytes) -> None:
         self._clock = clock_ns(data)
+        self._write_held()
+
+    def _write_held(self) -> None:
+        """Latched messages that came before the first /clock, stamped with its time."""
+        held, self._held = self._held, []
+        for topic, data in held:
+            self.writer.write(topic, data, self._clock)
 
     def _callback(self, topic):
         write = self.writer.write
@@ -233,8 +244,13 @@ class Recorder(Node):
             if is_clock:
                 self._clock = clock_ns(data)
             if self._clock is None:
-                self.skipped[topic.name] = self.skipped.get(topic.name, 0) + 1
+                if self.requests.get(topic.name, {}).get("durability") == "transient_local":
+                    self._held.append((topic, data))   # a latched input of the run: keep it
+                else:
+                    self.skipped[topic.name] = self.skipped.get(topic.name, 0) + 1
                 return
+            if self._held:
+                self._write_held()
             write(topic, data, self._clock)
         return on_sim_message
 
