@@ -29,7 +29,12 @@ def test_recorded_sphere_run_decodes_independently_and_plots(tmp_path):
         rec = g.start("recorder", "recorder", recorder_args(tmp_path / "bag",
                                                             topics=",".join(TOPICS)))
         assert wait_until(lambda: any("recording into" in ln for ln in rec.lines), 60.0)
-        run = run_graph(spec, dict(os.environ))
+        def recorder_matched_the_controller():
+            assert wait_until(lambda: all(any(f"matched {t}" in ln for ln in rec.lines) for t in
+                                          ("/sphere/controller/kick", "/sphere/reference")),
+                              60.0), rec.lines[-8:]
+
+        run = run_graph(spec, dict(os.environ), before_plant=recorder_matched_the_controller)
         os.killpg(rec.proc.pid, signal.SIGINT)
         assert rec.proc.wait(30) == 0, rec.lines[-10:]
     bag = Bag(tmp_path / "bag")

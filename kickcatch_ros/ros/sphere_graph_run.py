@@ -102,8 +102,12 @@ def _wait(cond, timeout: float, what: str, node=None) -> None:
 
 
 def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float = 600.0,
-              trace_every: int = 10) -> dict:
-    """Run ``spec`` through the graph; the same result keys as control_experiments.run."""
+              trace_every: int = 10, before_plant=None) -> dict:
+    """Run ``spec`` through the graph; the same result keys as control_experiments.run.
+
+    ``before_plant()``: called once the controller runs and has the reference, before the
+    plant starts (plant time begins then), e.g. to wait until a recorder has matched it.
+    """
     wall = time.perf_counter()
     env = isolated_env(env, keep_domain=True)
     # the probe lives in this process: the same domain and localhost discovery as the nodes
@@ -130,6 +134,8 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
             probe.pub_ref.publish(_reference_msg(spec))
             _wait(lambda: any("reference:" in ln for ln in ctl.lines), 60.0,
                   "the controller to take the reference", ctl)
+            if before_plant is not None:
+                before_plant()
             plant = g.start("plant_simulator", "plant_simulator",
                             node_args("sphere", "plant_simulator.yaml", g.env, (), plant_over))
             end_ns = round(spec.duration_s * 1e9)
