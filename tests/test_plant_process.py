@@ -82,8 +82,11 @@ def lockstep_run(ctx, samples, seed):
         ex.add_node(resp.node)
         spin = Spinner(ex)
         try:
-            assert wait_until(lambda: len({from_msg_time(m.header.stamp) for m in resp.pos})
-                              >= samples, 120.0), graph.nodes[0].lines[-5:]
+            # both topics: a sample's currents may arrive after the next position (no order
+            # across topics)
+            assert wait_until(lambda: min(len({from_msg_time(m.header.stamp) for m in msgs})
+                                          for msgs in (resp.pos, resp.cur)) >= samples + 1,
+                              120.0), graph.nodes[0].lines[-5:]
         finally:
             spin.stop()
         resp.node.destroy_node()
@@ -94,7 +97,7 @@ def lockstep_run(ctx, samples, seed):
     for m in resp.cur:
         cur.setdefault(from_msg_time(m.header.stamp), tuple(m.current))
     clock = [from_msg_time(c.clock) for c in resp.clock]
-    keys = sorted(by_stamp)[:samples]
+    keys = sorted(set(by_stamp) & set(cur))[:samples]
     return keys, [by_stamp[k] for k in keys], [cur[k] for k in keys], clock
 
 

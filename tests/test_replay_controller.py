@@ -111,7 +111,9 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
     replayed = {}
     for data in got[COIL]:
         replayed.setdefault(header_stamp_ns(data), data)
-    assert summary["lost_handshakes"] == 0, summary
+    assert summary["lost_handshakes"] == 0, ({k: summary.get(k) for k in (
+        "lost_handshakes", "lost_stamps_ns", "first_sample_offered_again", "wall_s")},
+        replay_ctl_lines[-6:])
     first = min(replayed)   # the subscriber may meet the new controller after its first answers
     compared = [s for s in want if s >= first]
     assert len(compared) > 0.9 * len(want)

@@ -293,11 +293,17 @@ class Replayer(Node):
         """Wait for the answer to the sample at ``group_ns``; none once the answerer left.
 
         ``offer_again``: the first sample's messages, published again every
-        ``FIRST_OFFER_S`` until answered, as the plant offers its sample 0 again
+        ``FIRST_OFFER_S`` until answered (for up to ``wait_for_subscribers_s``, at
+        least ``lockstep_timeout_s``), as the plant offers its sample 0 again
         (DDS discovery: a subscriber the publisher already counts may not have
         matched it yet and dropped them). A controller must ignore a repeated stamp.
         """
-        end = time.monotonic() + self.p["lockstep_timeout_s"]
+        # the first sample waits as long as the subscribers may take to appear: the answerer
+        # may still be matching one of the topics (DDS discovery is per endpoint pair)
+        wait = self.p["lockstep_timeout_s"]
+        if offer_again:
+            wait = max(wait, self.p["wait_for_subscribers_s"])
+        end = time.monotonic() + wait
         offer = time.monotonic() + FIRST_OFFER_S
         with self._answer:
             while self._answered_ns < group_ns:
