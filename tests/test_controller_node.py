@@ -118,3 +118,39 @@ def test_bad_library_file_is_a_clear_error(ros_context, tmp_path):
     with pytest.raises(SettingsError, match="cannot load the trajectory library"):
         MagneticControllerNode(context=ros_context, parameter_overrides=[
             Parameter("library_file", value=str(bad))])
+
+
+def test_a_move_waits_for_the_planner_service_to_be_discovered(ros_context):
+    """The planner may appear after the controller (DDS discovery takes up to ~2 s): the move
+    waits for it up to planner_timeout_s, with the loop still running, instead of failing."""
+    from kickcatch_interfaces.srv import PlanTrajectory
+    from kickcatch_ros.ros.planner_node import SERVICE
+    node = MagneticControllerNode(context=ros_context, parameter_overrides=[
+        Parameter("planner_timeout_s", value=30.0)])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ready = node._planner_ready()
+    spin_for(ex, 0.3)
+    assert not ready.done()                                   # no planner yet: still waiting
+    planner = rclpy.create_node("late_planner", context=ros_context)
+    planner.create_service(PlanTrajectory, SERVICE, lambda req, res: res)
+    ex.add_node(planner)
+    end = time.monotonic() + 30.0
+    while not ready.done() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    assert ready.done() and ready.result() is True
+    planner.destroy_node()
+    node.destroy_node()
+
+
+def test_a_missing_planner_fails_the_move_after_planner_timeout_s(ros_context):
+    node = MagneticControllerNode(context=ros_context, parameter_overrides=[
+        Parameter("planner_timeout_s", value=0.2)])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ready = node._planner_ready()
+    end = time.monotonic() + 10.0
+    while not ready.done() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    assert ready.done() and ready.result() is False
+    node.destroy_node()

@@ -321,9 +321,9 @@ class MagneticControllerNode(Node):
         found = self._from_library(start, goal, kick_voltage)
         if found is not None:
             return found
-        if not self.plan_client.wait_for_service(timeout_sec=0.0):
+        if not await self._planner_ready():
             raise RuntimeError(f"no library entry for {start} -> {goal} and no planner at "
-                               f"{PLAN_SERVICE}")
+                               f"{PLAN_SERVICE} within {self.p['planner_timeout_s']:g} s")
         req = PlanTrajectory.Request(start_index=self._index(start), start_height=math.nan,
                                      goal_index=self._index(goal), goal_height=math.nan,
                                      n_sigma=self.p["n_sigma"])
@@ -337,6 +337,25 @@ class MagneticControllerNode(Node):
             raise RuntimeError(f"planner: {res.status if res else 'no answer'}")
         kick = res.trajectory.kick_voltage or None
         return trajectory_from_msg(res.trajectory, {"cost": res.cost}), kick
+
+    def _planner_ready(self) -> Future:
+        """A future that turns True once the planner service is discovered (DDS discovery takes
+        up to ~2 s here), False after planner_timeout_s of wall time; the loop keeps running."""
+        done = Future()
+        if self.plan_client.service_is_ready():
+            done.set_result(True)
+            return done
+        deadline = time.monotonic() + self.p["planner_timeout_s"]
+
+        def poll():
+            if done.done():
+                return
+            if self.plan_client.service_is_ready() or time.monotonic() > deadline:
+                done.set_result(self.plan_client.service_is_ready())
+                self.destroy_timer(timer)
+
+        timer = self.create_timer(0.05, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return done
 
     def _index(self, label) -> int:
         return MoveTo.Goal.REST if label == "rest" else self.stable.index(label)
