@@ -13,7 +13,9 @@ same in real time and in lock-step, against the plant simulator in either
 fidelity or against the rig.
 
 Reference: ``sphere/reference`` (SphereReference, latched), constant or
-time-varying; the ``reference`` parameter until one arrives. Services:
+time-varying; the ``reference`` parameter until one arrives, or, with
+``wait_for_reference``, no answer at all until then (in lock-step plant time
+waits at its first sample). Services:
 ``~/save_state`` (SaveControllerState), ``~/reset_state`` (std_srvs/Trigger),
 ``~/set_mode`` (SetControllerMode: basic | extended, learned state kept).
 A steady-clock watchdog: no measurement for ``stale_timeout_s`` -> an ERROR
@@ -65,6 +67,8 @@ SPECS = (
     ParamSpec("state_file", "str", "learned state (JSON) for ~/save_state and load_state",
               default=""),
     ParamSpec("load_state", "bool", "start from the learned state in state_file", default=False),
+    ParamSpec("wait_for_reference", "bool", "hold every answer until a sphere/reference message "
+              "arrived (lock-step: plant time waits too)", default=False),
     ParamSpec("diagnostics_period_s", "float", "s wall between /diagnostics", 0.01, 60.0,
               default=0.1),
     ParamSpec("executor", "str", "rclpy executor", choices=("events", "default"),
@@ -99,6 +103,8 @@ class SphereControllerNode(Node):
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._last_report: KickReport | None = None
         self._warned_clamp = False
+        self._have_reference = False
+        self._held = None                 # the sample that came before the reference
         self.step_us = 0.0
 
         self.pub_program = self.create_publisher(PulseProgram, TOPICS["pulse_cmd"], QOS)
@@ -136,8 +142,17 @@ class SphereControllerNode(Node):
         self._warned_clamp = False
         kind = "constant" if len(ref.times) == 1 else f"{len(ref.times)} points"
         self.get_logger().info(f"reference: {kind}")
+        self._have_reference = True
+        if self._held is not None:        # answer the sample the plant is waiting on
+            held, self._held = self._held, None
+            self.on_normal(held)
 
     def on_normal(self, msg: Vector3Stamped) -> None:
+        if self.p["wait_for_reference"] and not self._have_reference:
+            self._held = msg
+            self.get_logger().info("waiting for a reference on sphere/reference",
+                                   throttle_duration_sec=5.0)
+            return
         ns = from_msg_time(msg.header.stamp)
         if ns == self._last_ns:          # the plant offered the same sample again
             self._answer(msg.header.stamp)

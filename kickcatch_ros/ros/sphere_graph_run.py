@@ -4,9 +4,10 @@
 :func:`kickcatch_ros.sphere.control_experiments.run`: the same
 :class:`RunSpec`, the same parameter files, in lock-step (so the same kicks),
 but every sample crosses Fast DDS between two processes. The controller is
-started first and given the reference (latched topic) and any learned state
-(a JSON file) before the plant starts, so its first decision already sees
-them. A probe node records the kicks (``sphere/controller/kick``) and the
+started first with any learned state (a JSON file) and holds its answers
+until the reference (latched topic) arrives, which the probe sends once it
+receives the plant's first sample; so plant time starts only when the
+controller has the reference and the probe records every sample. A probe node records the kicks (``sphere/controller/kick``) and the
 measured normals; the run ends after ``duration_s`` of plant time.
 """
 from __future__ import annotations
@@ -105,8 +106,8 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
               trace_every: int = 10, before_plant=None) -> dict:
     """Run ``spec`` through the graph; the same result keys as control_experiments.run.
 
-    ``before_plant()``: called once the controller runs and has the reference, before the
-    plant starts (plant time begins then), e.g. to wait until a recorder has matched it.
+    ``before_plant()``: called once the controller runs, before the plant starts and before
+    plant time begins, e.g. to wait until a recorder has matched the controller.
     """
     wall = time.perf_counter()
     env = isolated_env(env, keep_domain=True)
@@ -118,7 +119,7 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
     tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
     probe = _Probe(ctx)
     try:
-        ctl_over = [_p("use_sim_time", True),
+        ctl_over = [_p("use_sim_time", True), _p("wait_for_reference", True),
                     _p("reference", spec.reference.at(0.0).tolist())]
         ctl_over += [_p(k, v) for k, v in spec.controller_params().items()]
         if spec.state is not None:
@@ -126,18 +127,21 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
             path.write_text(json.dumps(spec.state))
             ctl_over += [_p("state_file", str(path)), _p("load_state", True)]
         # a generous handshake: a stalled controller must not let the plant step without it
-        plant_over = [_p("clock_mode", "lockstep"), _p("lockstep.handshake_timeout_s", 10.0)]
+        # the first sample is offered again every 2 s until answered (the probe may match late)
+        plant_over = [_p("clock_mode", "lockstep"), _p("lockstep.handshake_timeout_s", 2.0)]
         plant_over += [_p(k, v) for k, v in spec.plant_params().items()]
         with Graph(env, echo=False) as g:
+            # plant time starts only when the controller has the reference, which the probe
+            # sends once it sees the plant's first sample: nothing of the run is missed
             ctl = g.start("sphere_controller", "sphere_controller",
                           node_args("sphere", "sphere_controller.yaml", g.env, (), ctl_over))
-            probe.pub_ref.publish(_reference_msg(spec))
-            _wait(lambda: any("reference:" in ln for ln in ctl.lines), 60.0,
-                  "the controller to take the reference", ctl)
             if before_plant is not None:
                 before_plant()
             plant = g.start("plant_simulator", "plant_simulator",
                             node_args("sphere", "plant_simulator.yaml", g.env, (), plant_over))
+            _wait(lambda: any(ns == 0 for ns, _ in probe.normals[:5]), 120.0,
+                  "the plant's first sample at the probe", plant)
+            probe.pub_ref.publish(_reference_msg(spec))
             end_ns = round(spec.duration_s * 1e9)
             _wait(lambda: (probe.normals and probe.normals[-1][0] >= end_ns)
                   or ctl.proc.poll() is not None or plant.proc.poll() is not None,
