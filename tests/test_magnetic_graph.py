@@ -106,19 +106,36 @@ def test_fuzzed_messages_crash_no_node_and_no_nan_is_published(graph):
     fuzzers = (probe.fuzz_cmd, probe.fuzz_kick, probe.fuzz_pos, probe.fuzz_cur)
     assert wait_until(lambda: all(p.get_subscription_count() > 0 for p in fuzzers), 30.0)
     n_before = len(probe.msgs["cmd"])
-    bad_cmds = [[math.nan, 0.0], [math.inf, -math.inf], [1.0], [1e300, -1e300], [0.0] * 7, []]
-    for v in bad_cmds:
-        probe.fuzz_cmd.publish(CoilVoltageCommand(voltage=v))
-    for kick in (PiezoKickCommand(shape=0, peak_voltage=math.nan, tau1=1e-4, tau2=2.5e-3),
-                 PiezoKickCommand(shape=0, peak_voltage=50.0, tau1=0.0, tau2=-1.0),
-                 PiezoKickCommand(shape=1, samples=[math.nan] * 3, sample_period=1e-4),
-                 PiezoKickCommand(shape=1, samples=[1.0], sample_period=0.0),
-                 PiezoKickCommand(shape=9)):
-        probe.fuzz_kick.publish(kick)
-    for pos in (math.nan, math.inf, -1e300, 1e300):
-        probe.fuzz_pos.publish(ProofMassPosition(position=pos))
-    for cur in ([math.nan, 0.0], [1.0], [1e300, 1e300, 1e300]):
-        probe.fuzz_cur.publish(CoilCurrents(current=cur))
+
+    def fuzz_once():
+        for v in ([math.nan, 0.0], [math.inf, -math.inf], [1.0], [1e300, -1e300], [0.0] * 7, []):
+            probe.fuzz_cmd.publish(CoilVoltageCommand(voltage=v))
+        for kick in (PiezoKickCommand(shape=0, peak_voltage=math.nan, tau1=1e-4, tau2=2.5e-3),
+                     PiezoKickCommand(shape=0, peak_voltage=50.0, tau1=0.0, tau2=-1.0),
+                     PiezoKickCommand(shape=1, samples=[math.nan] * 3, sample_period=1e-4),
+                     PiezoKickCommand(shape=1, samples=[1.0], sample_period=0.0),
+                     PiezoKickCommand(shape=9)):
+            probe.fuzz_kick.publish(kick)
+        for pos in (math.nan, math.inf, -1e300, 1e300):
+            probe.fuzz_pos.publish(ProofMassPosition(position=pos))
+        for cur in ([math.nan, 0.0], [1.0], [1e300, 1e300, 1e300]):
+            probe.fuzz_cur.publish(CoilCurrents(current=cur))
+
+    def counts():
+        st = probe.statuses("plant_simulator: commands")
+        return {kv.key: int(kv.value) for kv in st[-1].values} if st else {}
+
+    def refused_enough():
+        c = counts()
+        return (c.get("rejected_nonfinite", 0) >= 2 and c.get("rejected_length", 0) >= 3
+                and c.get("kicks_rejected", 0) >= 4)
+
+    # the publisher may count a subscriber that has not matched it yet (discovery is per
+    # side), so the first batch can be dropped: send again until the plant has seen one
+    for _ in range(15):
+        fuzz_once()
+        if wait_until(refused_enough, 2.0):
+            break
     assert wait_until(lambda: len(probe.msgs["cmd"]) > n_before + 400, 60.0)
     assert all(n.proc.poll() is None for n in g.nodes)               # nobody crashed
     # the fuzz went out unstamped (t = 0); every graph message after sample 0 is stamped
@@ -127,12 +144,7 @@ def test_fuzzed_messages_crash_no_node_and_no_nan_is_published(graph):
     assert finite(stamped(probe.msgs["cur"]), "current")
     assert finite(probe.msgs["truth"], "position", "velocity", "current", "coil_voltage")
     # the plant counted what it refused
-    def counts():
-        st = probe.statuses("plant_simulator: commands")
-        return {kv.key: int(kv.value) for kv in st[-1].values} if st else {}
-    assert wait_until(lambda: counts().get("rejected_nonfinite", 0) >= 2
-                      and counts().get("rejected_length", 0) >= 3
-                      and counts().get("kicks_rejected", 0) >= 4, 30.0), counts()
+    assert refused_enough(), counts()
     # the mass still rests in its well and the coils are off
     assert abs(probe.msgs["truth"][-1].position - graph[3][0]) < 1e-6
     assert probe.msgs["truth"][-1].coil_voltage.tolist() == [0.0, 0.0]
