@@ -29,7 +29,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3, Vector3Stamped
 from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereKick, SphereReference
@@ -46,6 +45,7 @@ from kickcatch_ros.ros.plant_base import QOS
 from kickcatch_ros.ros.runner import run_node, spin
 from kickcatch_ros.ros.sphere_plant_node import TOPICS
 from kickcatch_ros.settings import ParamSpec, SettingsError
+from kickcatch_ros.sphere import experiments as ex
 from kickcatch_ros.sphere.action_control import (CONTROLLER_SPECS, ActionControlSettings,
                                                  Decision, SphereActionController)
 from kickcatch_ros.sphere.kick_loop import LOOP_SPECS, KickLoop, KickReport, LoopSettings, Reference
@@ -77,9 +77,8 @@ SPECS = (
 
 
 def _vec(v) -> Vector3:
-    v = np.asarray(v, float)
-    if v.shape == (2,):
-        v = np.array([v[0], v[1], math.sqrt(max(0.0, 1.0 - v @ v))])
+    """A normal (3,), or its horizontal part (2,), as a Vector3."""
+    v = ex.normal_3d(v) if len(v) == 2 else v
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 

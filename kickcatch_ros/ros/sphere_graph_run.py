@@ -32,7 +32,7 @@ from kickcatch_ros.ros.convert import from_msg_time
 from kickcatch_ros.ros.sphere_controller_node import KICK_TOPIC, REFERENCE_QOS, REFERENCE_TOPIC
 from kickcatch_ros.ros.sphere_plant_node import TOPICS
 from kickcatch_ros.rosenv import isolated_env
-from kickcatch_ros.sphere.control_experiments import RunSpec
+from kickcatch_ros.sphere.control_experiments import RunSpec, tracking_result
 
 DEEP = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -160,28 +160,14 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
 def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trace_every: int,
             wall: float) -> dict:
     samples = sorted({ns: n for ns, n in probe.normals if ns < end_ns}.items())
-    sq = []
-    trace: dict[str, list] = {"t": [], "n": [], "ref": []}
-    for k, (ns, n) in enumerate(samples):
-        ref = spec.reference.at(ns * 1e-9)
-        sq.append(float(np.sum((n[:2] - ref[:2]) ** 2)))
-        if k % trace_every == 0:
-            trace["t"].append(ns * 1e-9)
-            trace["n"].append(n[:2].tolist())
-            trace["ref"].append(ref[:2].tolist())
     kicks = [_kick_record(m) for m in probe.kicks
              if m.kick and from_msg_time(m.header.stamp) < end_ns]
-    return {"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
-            "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "kicks": kicks,
-            "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
-            "sq_err": np.asarray(sq), "dt": (samples[1][0] - samples[0][0]) * 1e-9
-            if len(samples) > 1 else math.nan, "samples": len(samples),
-            "rejected": rejected, "state": None, "kick_running_at_end": _running_at_end(probe, end_ns),
-            "final_phi_deg": (math.degrees(math.acos(min(1.0, float(
-                samples[-1][1] @ spec.reference.at(samples[-1][0] * 1e-9)))))
-                if samples else math.nan),
-            "wall_s": wall, "via": "ros graph",
-            "loop_wall_s": probe.walls[-1] - probe.walls[0] if len(probe.walls) > 1 else math.nan}
+    dt = (samples[1][0] - samples[0][0]) * 1e-9 if len(samples) > 1 else math.nan
+    loop_wall = probe.walls[-1] - probe.walls[0] if len(probe.walls) > 1 else math.nan
+    return tracking_result(spec, samples, trace_every) | {
+        "kicks": kicks, "dt": dt, "rejected": rejected, "state": None,
+        "kick_running_at_end": _running_at_end(probe, end_ns), "wall_s": wall,
+        "via": "ros graph", "loop_wall_s": loop_wall}
 
 
 def _running_at_end(probe: _Probe, end_ns: int) -> bool:

@@ -25,8 +25,10 @@ import numpy as np
 
 from kickcatch_ros.settings import PARAMS_DIR, load_params
 from kickcatch_ros.sphere import primitives as pr
-from kickcatch_ros.sphere.action_control import ActionControlSettings, SphereActionController
-from kickcatch_ros.sphere.kick_loop import KickLoop, KickReport, LoopSettings, Reference
+from kickcatch_ros.sphere.action_control import (ActionControlSettings, SphereActionController,
+                                                 angle_between)
+from kickcatch_ros.sphere.kick_loop import (KickLoop, KickReport, LoopSettings, Reference,
+                                            run_in_process)
 from kickcatch_ros.sphere.params import SphereActuator
 from kickcatch_ros.sphere.params import from_flat as sphere_from_flat
 from kickcatch_ros.sphere.plant import SpherePlant, SpherePlantSettings
@@ -123,50 +125,41 @@ def kick_record(r: KickReport) -> dict:
 
 
 def run(spec: RunSpec, trace_every: int = 10) -> dict:
-    """Run ``spec`` in-process. Returns kicks (kick_record list), trace (t, n, ref every
-    ``trace_every`` samples), sq_err (|n_xy - ref_xy|^2 per sample, measured normal),
-    tracking_mse (its mean), dt (s per sample), samples, rejected, state (the learned state
-    at the end), final_phi_deg, wall_s."""
+    """Run ``spec`` in-process (:func:`kick_loop.run_in_process`). Returns kicks
+    (kick_record list), trace (t, n, ref every ``trace_every`` samples), sq_err
+    (|n_xy - ref_xy|^2 per sample, measured normal), tracking_mse (its mean), dt (s per
+    sample), samples, rejected, state (the learned state at the end), final_phi_deg,
+    kick_running_at_end, wall_s."""
     wall = time.perf_counter()
     plant, loop = make_plant(spec), make_loop(spec)
-    trace: dict[str, list] = {"t": [], "n": [], "ref": []}
-    sq, k = [], 0
-    rejected, kicks = [], []
-    last = None
-    while plant.t < spec.duration_s - 1e-12:
-        m = last = plant.measure()
-        t_ns = int(round(m.t * 1e9))
-        out = loop.step(t_ns, m.normal)
-        ref = loop.reference.at(t_ns * 1e-9)
-        sq.append(float(np.sum((m.normal[:2] - ref[:2]) ** 2)))
-        if k % trace_every == 0:
-            trace["t"].append(m.t)
-            trace["n"].append(m.normal[:2].tolist())
-            trace["ref"].append(ref[:2].tolist())
-        if out.program is not None:
-            pr_ = out.program
-            why = plant.command_pulses(pr_.amplitude, pr_.delay, pr_.width, pr_.start_ns * 1e-9)
-            if why is not None:
-                rejected.append(why)
-        plant.command_voltages(np.zeros(4))
-        plant.advance()
-        k += 1
-        if out.report is not None:
-            kicks.append(kick_record(out.report))
+    samples: list[tuple[int, np.ndarray]] = []
+    out = run_in_process(plant, loop, duration_s=spec.duration_s - 1e-12,
+                         on_sample=lambda t_ns, n: samples.append((t_ns, n)))
+    res = tracking_result(spec, samples, trace_every)
+    return res | {"kicks": [kick_record(r) for r in out["reports"]], "dt": plant.dt,
+                  "rejected": out["rejected"], "state": loop.ctrl.state_dict(),
+                  "kick_running_at_end": loop.pending is not None,
+                  "wall_s": time.perf_counter() - wall}
+
+
+def tracking_result(spec: RunSpec, samples: list[tuple[int, np.ndarray]],
+                    trace_every: int = 10) -> dict:
+    """From the measured normals [(t_ns, n (3,))] of a run: label, mode, phi_min_deg,
+    mismatch_deg, fidelity, samples, trace, sq_err, tracking_mse, final_phi_deg (the last
+    measured normal against the reference then). Shared by the in-process and graph runs."""
+    sq = np.array([float(np.sum((n[:2] - spec.reference.at(ns * 1e-9)[:2]) ** 2))
+                   for ns, n in samples])
+    picked = samples[::trace_every]
+    trace = {"t": [ns * 1e-9 for ns, _ in picked], "n": [n[:2].tolist() for _, n in picked],
+             "ref": [spec.reference.at(ns * 1e-9)[:2].tolist() for ns, _ in picked]}
+    final = math.nan
+    if samples:
+        ns, n = samples[-1]
+        final = math.degrees(angle_between(n, spec.reference.at(ns * 1e-9)))
     return {"label": spec.label, "mode": spec.mode, "phi_min_deg": spec.phi_min_deg,
-            "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "kicks": kicks,
-            "trace": trace, "tracking_mse": float(np.mean(sq)) if sq else math.nan,
-            "sq_err": np.asarray(sq), "dt": plant.dt, "samples": k, "rejected": rejected,
-            "state": loop.ctrl.state_dict(), "final_phi_deg": _final_phi(last, loop),
-            "kick_running_at_end": loop.pending is not None,
-            "wall_s": time.perf_counter() - wall}
-
-
-def _final_phi(m, loop: KickLoop) -> float:
-    """Error angle (deg) of the last measured normal to the reference then."""
-    if m is None:
-        return math.nan
-    return math.degrees(math.acos(min(1.0, float(m.normal @ loop.reference.at(m.t)))))
+            "mismatch_deg": spec.mismatch_deg, "fidelity": spec.fidelity, "samples": len(samples),
+            "trace": trace, "sq_err": sq, "tracking_mse": float(np.mean(sq)) if sq.size else math.nan,
+            "final_phi_deg": final}
 
 
 def converged_after(run_result: dict, phi_min_deg: float) -> int | None:

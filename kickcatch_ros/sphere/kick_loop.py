@@ -38,7 +38,7 @@ import numpy as np
 
 from kickcatch_ros.settings import ParamSpec, SettingsError, validated
 from kickcatch_ros.sphere import experiments as ex
-from kickcatch_ros.sphere.action_control import Decision, SphereActionController
+from kickcatch_ros.sphere.action_control import Decision, SphereActionController, angle_between
 from kickcatch_ros.sphere.primitives import PrimitiveGrid
 
 _P = "sphere.loop."
@@ -176,12 +176,13 @@ class KickReport:
 
     @property
     def psi_achieved(self) -> float:
-        return float(math.acos(min(1.0, float(ex.normal_3d(self.n0) @ ex.normal_3d(self.n1)))))
+        """Rotation (rad) of the kick, as the learner measures it (eqs. 61-63)."""
+        return angle_between(ex.normal_3d(self.n0), ex.normal_3d(self.n1))
 
     @property
     def phi_after(self) -> float:
         """Error angle Phi (rad) from the rest after the kick to the decision's reference."""
-        return float(math.acos(min(1.0, float(ex.normal_3d(self.n1) @ self.decision.ref))))
+        return angle_between(ex.normal_3d(self.n1), self.decision.ref)
 
 
 @dataclass
@@ -306,14 +307,15 @@ class KickLoop:
 
 def run_in_process(plant, loop: KickLoop, *, n_kicks: int | None = None,
                    duration_s: float | None = None, max_samples: int = 10_000_000,
-                   on_report=None) -> dict:
+                   on_report=None, on_sample=None) -> dict:
     """Drive ``loop`` against an in-process SpherePlant sample by sample, as the graph does.
 
     Per sample: measure -> loop.step -> the program (starting at this sample)
     -> a 0 V beam answer -> advance; the node does the same over topics in
     lock-step. Stops after ``n_kicks`` reports or ``duration_s`` of plant
-    time. Returns reports (list of KickReport), samples, rejected (plant's
-    reasons for refused programs).
+    time. ``on_sample(t_ns, normal)`` sees every measurement the loop got.
+    Returns reports (list of KickReport), samples, rejected (plant's reasons
+    for refused programs).
     """
     reports, rejected, k = [], [], 0
     while k < max_samples:
@@ -322,6 +324,8 @@ def run_in_process(plant, loop: KickLoop, *, n_kicks: int | None = None,
         if duration_s is not None and t_ns * 1e-9 >= duration_s:
             break
         out = loop.step(t_ns, m.normal)
+        if on_sample is not None:
+            on_sample(t_ns, m.normal)
         if out.program is not None:
             pr = out.program
             why = plant.command_pulses(pr.amplitude, pr.delay, pr.width, pr.start_ns * 1e-9)
