@@ -146,8 +146,11 @@ class Replayer(Node):
         self.timeline = Timeline(self.p["rate"], self.p["start_paused"])
         self.selected = self._select()
         self.pubs = {}
+        self.latched: set[str] = set()     # transient-local topics: never offered twice
         for name, info in self.selected.items():
             offer = bagqos.offer_for(info.offered_qos, self.p["qos_depth"])
+            if offer["durability"] == "transient_local":
+                self.latched.add(name)
             self.pubs[name] = self.create_publisher(message_class(info.type), name,
                                                     qos_profile(offer))
         self.published = {name: 0 for name in self.selected}
@@ -269,8 +272,8 @@ class Replayer(Node):
                     first_group = None
                 self.timeline.resumed.wait()
                 group_ns = t_k
-                if first_group is not None:
-                    first_group.append(msg)
+                if first_group is not None and msg.topic not in self.latched:
+                    first_group.append(msg)   # a late subscriber gets latched ones anyway
             else:
                 self.timeline.wait_for(msg.log_time_ns)
             if not rclpy.ok(context=self.context):
