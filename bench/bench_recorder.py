@@ -41,7 +41,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from kickcatch_ros.bag import BagWriter  # noqa: E402
 from kickcatch_ros.bag.schemas import TypeRegistry  # noqa: E402
 from kickcatch_ros.launch import Graph  # noqa: E402
-from kickcatch_ros.ros.plant_node import QOS  # noqa: E402
+from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
 
 TOPICS = {"/clock": Clock, "/magnetic/position": ProofMassPosition,
           "/magnetic/currents": CoilCurrents, "/magnetic/ground_truth": MagneticState}

@@ -11,7 +11,8 @@ from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, Magnetic
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from kickcatch_ros.ros.plant_node import QOS, TOPICS
+from kickcatch_ros.contract import MAGNETIC as TOPICS
+from kickcatch_ros.ros.qos import STREAM as QOS
 
 # Deep test queues: a test reads everything afterwards, nothing may be dropped first.
 DEEP = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)

@@ -32,7 +32,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from kickcatch_ros.launch import GRAPHS, Graph, node_args  # noqa: E402
 from kickcatch_ros.ros import sphere_plant_node  # noqa: E402
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
-from kickcatch_ros.ros.plant_base import QOS  # noqa: E402
+from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
 from kickcatch_ros.ros.sphere_controller_node import (KICK_TOPIC, PARAM_FILES,  # noqa: E402
                                                       REFERENCE_QOS, REFERENCE_TOPIC)
 from kickcatch_ros.ros.sphere_plant_node import TOPICS  # noqa: E402

@@ -12,7 +12,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from ros_helpers import DEEP  # noqa: E402
 
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
-from kickcatch_ros.ros.plant_base import QOS  # noqa: E402
+from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
 from kickcatch_ros.ros.plant_node import make_plant_node  # noqa: E402
 from kickcatch_ros.ros.sphere_plant_node import TOPICS, SpherePlantSimulator  # noqa: E402
 

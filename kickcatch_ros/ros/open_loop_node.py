@@ -22,7 +22,9 @@ from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, Magnetic
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
-from kickcatch_ros.ros.plant_node import QOS, TOPICS, from_msg_time, to_msg_time
+from kickcatch_ros.contract import MAGNETIC as TOPICS
+from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
+from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 

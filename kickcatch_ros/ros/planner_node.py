@@ -14,12 +14,13 @@ from rclpy.node import Node
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import from_flat
+from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import trajectory_to_msg
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
-SERVICE = "magnetic/plan"
+SERVICE = TOPICS["plan"]
 PARAM_FILES = ("trajectory_planner.yaml", "magnetic_actuator.yaml")
 SPECS = (
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),

@@ -29,8 +29,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from kickcatch_ros.launch import Graph, node_args
 from kickcatch_ros.ros.convert import from_msg_time
-from kickcatch_ros.ros.sphere_controller_node import KICK_TOPIC, REFERENCE_QOS, REFERENCE_TOPIC
-from kickcatch_ros.ros.sphere_plant_node import TOPICS
+from kickcatch_ros.contract import SPHERE as TOPICS
+from kickcatch_ros.ros.qos import REFERENCE as REFERENCE_QOS
 from kickcatch_ros.rosenv import isolated_env
 from kickcatch_ros.sphere.control_experiments import RunSpec, tracking_result
 
@@ -68,9 +68,9 @@ class _Probe:
         self.kicks: list[SphereKick] = []
         self.normals: list[tuple[int, np.ndarray]] = []
         self.walls: list[float] = []      # monotonic s at each received normal
-        self.node.create_subscription(SphereKick, KICK_TOPIC, self.kicks.append, DEEP)
+        self.node.create_subscription(SphereKick, TOPICS["kick"], self.kicks.append, DEEP)
         self.node.create_subscription(Vector3Stamped, TOPICS["normal"], self._on_normal, DEEP)
-        self.pub_ref = self.node.create_publisher(SphereReference, REFERENCE_TOPIC, REFERENCE_QOS)
+        self.pub_ref = self.node.create_publisher(SphereReference, TOPICS["reference"], REFERENCE_QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.node)
         self._stop = threading.Event()
