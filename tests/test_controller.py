@@ -186,6 +186,91 @@ def test_observer_velocity_error_is_bounded_with_noise(noisy_runs, start):
     assert np.sqrt(np.mean((res.z_hat - res.z_true) ** 2)) < 2e-6   # better than the sensor
 
 
+@pytest.mark.parametrize("start", ["equilibrium0", "equilibrium1"])
+def test_one_sample_command_delay_is_compensated(setup1, forces1, noisy_runs, start):
+    """Real time: each command is applied one sample late (contract). With command_delay=1
+    the loop tracks as well as the lock-step loop; the delay-blind controller does not."""
+    zf = Z_HIGH if start == "equilibrium0" else Z_LOW
+
+    def run(command_delay):
+        plant = make_plant(setup1, forces1, initial_state=start)
+        traj = quintic(setup1, forces1, plant.x[0], zf, 0.04)
+        ctl = MagneticController(setup1, forces1, T, command_delay=command_delay)
+        return run_transition(plant, ctl, traj, t_max=1.0, hold_after=0.2, plant_delay=1)
+
+    res, blind = run(1), run(0)
+    assert res.settled and res.coils_off and res.final_error < 2e-6
+    # the same bound as the delay-free loop, and within 2 um of its error (4.6 / 3.4 um)
+    assert res.max_track_error < 15e-6
+    assert res.max_track_error < noisy_runs[start].max_track_error + 2e-6
+    assert blind.max_track_error > 100e-6          # 245-524 um: the delay matters
+
+
+def test_kick_then_catch_with_the_real_time_delay(setup1, forces1):
+    """A kick keeps its start time; the catch works with the one-sample command delay."""
+    plant = make_plant(setup1, forces1)
+    ctl = MagneticController(setup1, forces1, T, command_delay=1)
+    traj = quintic(setup1, forces1, 0.0, Z_LOW, 0.04)   # lift without kick, then the kick run
+    res = run_transition(plant, ctl, traj, t_max=0.5, hold_after=0.05)
+    assert res.settled and res.coils_off
+    volts = 20.0
+    plant = make_plant(setup1, forces1)
+    ballistic = make_plant(setup1, forces1, **NOISE_OFF, **{"kick.scatter_rel": 0.0})
+    ballistic.command_kick(peak_voltage=volts, start_time=T)   # the delayed controller kicks at t + T
+    for _ in range(3):
+        ballistic.command_coils([0.0, 0.0])
+        ballistic.advance()
+    z0, dz0 = ballistic.x[0], ballistic.x[1]
+    ddz0 = model_acceleration(z0, dz0, np.zeros(2), forces1, setup1)
+    traj = quintic(setup1, forces1, z0, Z_LOW, 0.04, dz0, ddz0)
+    ctl = MagneticController(setup1, forces1, T, command_delay=1)
+    res = run_transition(plant, ctl, traj, kick_voltage=volts, t_max=0.5, hold_after=0.1)
+    assert plant.stats.kicks_accepted == 1 and plant.kick.t_start == pytest.approx(T)
+    assert res.settled and res.coils_off
+    assert np.max(np.abs(res.z_true[res.mode == "rest"] - Z_LOW)) < 10e-6
+    assert res.max_track_error < 250e-6
+
+
+def _lossy_move(setup1, forces1, lost):
+    """2.51 -> 5.07 mm in 40 ms, commands one sample late, every tenth sample lost:
+    ``lost`` is 'missed' (ctl.missed) or 'invalid' (a step without data: 0 V)."""
+    plant = make_plant(setup1, forces1, initial_state="equilibrium0")
+    traj = quintic(setup1, forces1, plant.x[0], Z_HIGH, 0.04)
+    ctl = MagneticController(setup1, forces1, T, command_delay=1)
+    ctl.start(traj, None)
+    held, est, track = np.zeros(2), [], []
+    for k in range(300):
+        m = plant.measure()
+        z_hat = None
+        if k % 10 == 5 and lost == "missed":
+            ctl.missed(m.t)
+        elif k % 10 == 5:
+            out = ctl.step(m.t, None, None)
+        else:
+            out = ctl.step(m.t, m.position, m.currents)
+            z_hat = out.diagnostics["z_hat"]  # the estimate for t + T (command_delay 1)
+            if "xi_ref" in out.diagnostics:
+                track.append(abs(out.diagnostics["xi_ref"][0] - z_hat))
+        plant.command_coils(held)             # applied one sample late
+        held = out.u_coil
+        plant.advance()
+        if z_hat is not None:
+            est.append(abs(z_hat - plant.x[0]))
+    return max(est), max(track), abs(plant.x[0] - Z_HIGH)
+
+
+def test_missed_samples_are_predicted_with_the_held_command(setup1, forces1):
+    """Samples that never reach the controller (real time, late ticks): the observer
+    predicts across them with the command the plant held. The plant holds a command over
+    two samples then, a disturbance the loop removes; treating the gap as a step without
+    data (0 V predicted) instead loses the estimate's consistency with what was applied."""
+    est, track, final = _lossy_move(setup1, forces1, "missed")
+    assert est < 8e-6                 # 5.2 um (3.7 um with no sample lost; sensor 2 um)
+    assert track < 250e-6 and final < 20e-6          # 158 um peak, then settles
+    _, track_invalid, _ = _lossy_move(setup1, forces1, "invalid")
+    assert track_invalid > 2 * track                 # 710 um
+
+
 def test_kick_then_catch_from_the_piezo(setup1, forces1):
     """Rest -> 20 V kick -> coils off for T_kick -> track to 2.51 mm -> settle -> off."""
     volts = 20.0

@@ -61,22 +61,34 @@ class TransitionResult:
 
 
 def run_transition(plant, controller: MagneticController, trajectory, kick_voltage=None,
-                   t_max: float = 1.0, hold_after: float = 0.2) -> TransitionResult:
+                   t_max: float = 1.0, hold_after: float = 0.2,
+                   plant_delay: int | None = None) -> TransitionResult:
     """Run one transition from the plant's present state until ``hold_after`` s after
-    the controller switched the coils off, or for at most ``t_max`` s of plant time."""
+    the controller switched the coils off, or for at most ``t_max`` s of plant time.
+
+    The plant applies each command ``plant_delay`` samples late (default: the
+    controller's ``command_delay``; 1 is the contract's real-time model); a kick
+    keeps its start time.
+    """
     n = controller.n
     controller.start(trajectory, kick_voltage)
     t0 = plant.t
     rows, t_off = [], None
+    delay = controller.command_delay if plant_delay is None else plant_delay
+    pending = [np.zeros(n)] * delay                       # commands sent, not yet applied
+    z_ref_next = np.nan                                   # delay 1: reference made for t + dt
     while plant.t - t0 < t_max - 1e-12:
         meas = plant.measure()
         x = plant.x
         out = controller.step(meas.t, meas.position, meas.currents)
-        plant.command_coils(out.u_coil)
+        pending.append(out.u_coil)
+        plant.command_coils(pending.pop(0))
         if out.kick is not None:
             plant.command_kick(peak_voltage=out.kick.peak_voltage, start_time=out.kick.start_time)
         d = out.diagnostics
         z_ref = d["xi_ref"][0] if "xi_ref" in d else np.nan
+        if controller.command_delay:
+            z_ref, z_ref_next = z_ref_next, z_ref
         rows.append((meas.t, x[0], meas.position, d.get("z_hat", np.nan), x[1],
                      d.get("dz_hat", np.nan), *x[2:2 + n], *out.u_coil, z_ref, out.mode))
         if t_off is None and out.mode == "rest" and not controller.busy:

@@ -71,9 +71,19 @@ unstable). Instead:
   c_k = (j - j_ref) T^2/12 (j: the model jerk over the previous sample) and a_r
   by (c_k - c_k-1)/T, which brings the noise-free tracking error from 4 um to
   0.4 um; the observer's prediction carries the same -j T^3/12 term.
-* Delay: the plant applies the command computed from the sample at t_k over
-  [t_k, t_k+1) (lock step), so there is no extra computation delay to model; a
-  measurement latency (plant ``sensors.latency_samples`` > 0) is not compensated.
+* Delay (``command_delay`` = d samples, 0..MAX_COMMAND_DELAY): in lock step the
+  plant applies the command computed from the sample at t_k over [t_k, t_k+1), no
+  delay. In real time (and on a rig) the plant applies the command answering t_k
+  from t_k+d on (contract: msg_schemas/README.md); until then it applies the d
+  commands sent before. The controller predicts the observer and the coil
+  currents across those d samples with exactly those commands (known: it sent
+  them) and computes the command for the state at t_k+d, so the loop is the
+  delay-free design shifted by d samples (a Smith predictor on the exactly known
+  coil model). Uncompensated, one sample of delay raised the peak tracking error of
+  a 40 ms move from 4.6 um to 245-524 um.
+  A sample that never arrived (:meth:`MagneticController.missed`) is predicted
+  with the command the plant held over it. A measurement latency (plant
+  ``sensors.latency_samples`` > 0) is not compensated.
 
 Observer (:class:`ForceModelObserver`)
 --------------------------------------
@@ -102,11 +112,28 @@ for T_kick] -> 'track' (trajectory time 0 = first tracking sample) -> 'settle'
 for settle_dwell) -> 'rest'. A settle that exceeds settle_timeout also ends in
 'rest', flagged ``settle_timed_out``. Voltages are always clipped to
 +-act.coil_u_max; a non-finite measurement gives u = 0 (observer predicts only).
+
+Implementation
+--------------
+This module keeps the design, the sequencer, the queue of sent commands and the
+state; the per-sample arithmetic -- the observer's update and prediction, the forces
+along the predicted path (Simpson nodes), the mean-force map, the reference, eqs.
+(27), (26), (18) and the coil prediction -- is compiled with numba in
+:mod:`kickcatch_ros.magnetic.controller_kernels`, one short function per step above,
+the same operations in the same order. The numpy version it replaced (frozen in
+``tests/_controller_reference.py``; ``tests/test_controller_speed.py`` checks that
+both agree to rounding, 1e-9 relative, sample by sample) spent ~130-145 us per
+tracking sample on ufunc dispatch, floating-point status checks and allocations
+of 2-element arrays; now ~20 us (CPU, p50, Setup 1, plant stepping between the
+calls, 2-core machine; ``bench/bench_controller.py`` prints both). The
+constructor compiles the kernels in a fresh checkout (~8 s) or loads numba's cache
+(~0.2 s), so that the first sample does not.
 """
 from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -114,16 +141,18 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import place_poles
 
+from kickcatch_ros.magnetic import controller_kernels as kernels
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.settings import ParamSpec, validated
 
 _TINY = 1e-30
+_F64 = np.dtype(np.float64)
 
 TABLE4_POLES_I = (-400 + 100j, -400 - 100j)       # 1/s, p_i of Table 4
 TABLE4_POLES_Z = (-200 + 100j, -200 - 100j, -150 + 0j)  # 1/s, p_z of Table 4
 MODES = ("rest", "kick", "track", "settle")
+MAX_COMMAND_DELAY = 4   # samples between a measurement and the application of its command
 FLOOR_SPEED = 0.01  # m/s, below this an estimate at the piezo counts as resting on it
-_FLOOR_MASK = np.outer([1.0, 0.0, 1.0], [1.0, 0.0, 1.0])  # F P F^T for F = diag(1, 0, 1)
 
 
 # ------------------------------------------------------------------ flatness
@@ -420,10 +449,32 @@ class ForceModelObserver:
         self.G = np.array([T * T / 2, T, 0.0])
         self.Q_a = np.outer(self.G, self.G)   # per (m/s^2)^2 of acceleration noise
         self.Q_v = np.array([[T * T / 3.0, T / 2.0], [T / 2.0, 1.0]])   # per (m/s)^2 of impulse
+        # the same constants for the compiled update/prediction (controller_kernels, which
+        # forms Q_a = G G^T and Q_v from dt as above)
+        self.consts = kernels.observer_constants(dt, self.q_bias, self.floor_top, z_floor,
+                                                 FLOOR_SPEED)
         self.s = np.zeros(3)
         self.P = np.zeros((3, 3))
         self.a_model = 0.0   # model acceleration (without b) used over the last sample
         self.ready = False
+
+    @property
+    def s(self) -> np.ndarray:
+        """State estimate [z, z', b] (3,) m, m/s, m/s^2; updated in place by the kernels."""
+        return self._s
+
+    @s.setter
+    def s(self, value) -> None:
+        self._s = np.array(value, dtype=float).reshape(3)
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance of s (3, 3); updated in place by the kernels."""
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:
+        self._P = np.array(value, dtype=float).reshape(3, 3)
 
     def reset(self, z: float, a_model: float, var_dz: float = 1e-6, var_b: float = 1.0) -> None:
         """Start at rest at z (m): b = -a_model (m/s^2), or 0 when resting on the piezo.
@@ -445,12 +496,12 @@ class ForceModelObserver:
         self.P[2, 2] = var_b
 
     def update(self, z_meas: float) -> None:
-        """Measurement update with one position sample (m)."""
-        P = self.P
-        k = P[:, 0] / (P[0, 0] + self.r_meas)
-        self.s = self.s + k * (z_meas - self.s[0])
-        P = P - np.outer(k, P[0])
-        self.P = 0.5 * (P + P.T)
+        """Measurement update with one position sample (m).
+
+        Gain k = P[:, 0] / (P[0, 0] + r), s += k (z_meas - z), P -= k P[0, :],
+        symmetrised (:func:`controller_kernels.ekf_update`).
+        """
+        kernels.ekf_update(self._s, self._P, self.r_meas, float(z_meas))
 
     def predict(self, a_model: float, kappa: float, damp: float, sigma_a: float,
                 jerk: float = 0.0, floor: bool = True, sigma_v: float = 0.0) -> None:
@@ -461,33 +512,19 @@ class ForceModelObserver:
         the covariance; ``sigma_a`` (m/s^2) is the acceleration noise and
         ``sigma_v`` (m/s) that of a velocity impulse at a uniformly random time in
         the sample (a kick). With ``floor`` the piezo carries the mass while it
-        rests there (module doc).
+        rests there (module doc). With acc = a_model + b:
+
+        * resting: z stays, z' = 0, and b has no effect (so it is not learnt there);
+          P loses its z' row and column and gains sigma_a^2 Q_a;
+        * else z += T z' + T^2/2 acc - T^3/12 jerk, z' += T acc (an inelastic landing
+          on the piezo if z would pass it), P = F P F^T + sigma_a^2 Q_a + q_bias on b
+          (+ sigma_v^2 Q_v on [z, z']), F the Jacobian with ``kappa`` and ``damp``.
+
+        The arithmetic is :func:`controller_kernels.ekf_predict`.
         """
-        T = self.dt
-        z, dz, b = self.s
-        acc = a_model + b
-        h = 0.5 * T * T
-        if floor and self.on_floor(acc):
-            # resting: z stays, z' = 0, and b has no effect (so it is not learnt here)
-            self.s = np.array([max(z, self.z_floor), 0.0, b])
-            self.a_model = -b
-            P = self.P * _FLOOR_MASK
-            self.P = P + (sigma_a * sigma_a) * self.Q_a
-            return
-        zn = z + T * dz + h * acc - T ** 3 / 12.0 * jerk
-        dzn = dz + T * acc
-        if floor and zn < self.z_floor:   # lands: inelastic
-            zn, dzn = self.z_floor, 0.0
-        self.s = np.array([zn, dzn, b])
-        self.a_model = a_model
-        F = np.array([[1.0 + h * kappa, T - h * damp, h],
-                      [T * kappa, 1.0 - T * damp, T],
-                      [0.0, 0.0, 1.0]])
-        P = F @ self.P @ F.T + (sigma_a * sigma_a) * self.Q_a
-        P[2, 2] += self.q_bias
-        if sigma_v:
-            P[:2, :2] += (sigma_v * sigma_v) * self.Q_v
-        self.P = P
+        self.a_model = kernels.ekf_predict(
+            self._s, self._P, float(a_model), float(kappa), float(damp), float(sigma_a),
+            float(jerk), bool(floor), float(sigma_v), self.consts)
 
     def on_floor(self, acc: float) -> bool:
         """Held by the piezo: within 3 sigma_z of it, slower than 10 mm/s, net ``acc`` down."""
@@ -520,13 +557,16 @@ class ForceModelObserver:
 class ReferenceSampler:
     """:meth:`Trajectory.at` with plain floats (the same formulas, ~10x faster).
 
-    ``at(tq)`` -> (z, z', z'', v) in m, m/s, m/s^2, m/s^3.
+    ``at(tq)`` -> (z, z', z'', v) in m, m/s, m/s^2, m/s^3. ``table`` (K, 5), rows
+    [t, z, z', z'', v], is the same for the compiled controller
+    (:func:`controller_kernels.reference_at`).
     """
 
     def __init__(self, traj):
         self.t = [float(x) for x in traj.t]
         self.rows = list(zip(*(np.asarray(a, dtype=float).tolist()
                                for a in (traj.z, traj.dz, traj.ddz, traj.v))))
+        self.table = np.ascontiguousarray(np.column_stack([self.t, self.rows]), dtype=float)
         self.t_end = self.t[-1]
         zf, dzf, ddzf, _ = self.rows[-1]
         self.final = (zf, dzf, ddzf, 0.0)
@@ -572,37 +612,44 @@ class MagneticController:
     """
 
     def __init__(self, act: MagneticActuator, forces, dt: float = 5e-4,
-                 settings: ControllerSettings | None = None):
+                 settings: ControllerSettings | None = None, command_delay: int = 0):
         from kickcatch_ros.magnetic import model
 
+        if command_delay not in range(MAX_COMMAND_DELAY + 1):
+            raise ValueError(f"command_delay must be 0..{MAX_COMMAND_DELAY} samples, "
+                             f"got {command_delay}")
         self.act, self.forces, self.dt = act, forces, float(dt)
+        self.command_delay = command_delay
         self.settings = settings or ControllerSettings()
         s = self.settings
         self.design = discrete_design(act, self.dt, s.poles_i, s.poles_z, s.inner_design)
         self.n = act.n_coils
-        self._m, self._g, self._cf = act.pm_mass, act.g, act.c_f
         self._emf = bool(s.back_emf_compensation and act.back_emf)
-        self._u_max = act.coil_u_max
         z_floor = float(model.rest_state(model.ModelParams(act, forces))[0])
         self.observer = ForceModelObserver(self.dt, s, z_floor)
-        d = self.design
-        self._K_d, self._S_d = d.K_d, d.S_d
-        self._Psi, self._IPsiRinv = d.Psi, (np.eye(self.n) - d.Psi) @ d.R_inv
-        self._R_inv, self._RK, self._RS = d.R_inv, d.R_inv @ d.K_d, d.R_inv @ d.S_d
-        self._Phi, self._Gamma = d.Phi, d.Gamma
-        self._K_zd = d.K_zd
+        # constants of the compiled per-sample arithmetic (controller_kernels.pack)
+        self._C, self._M, self._tab = kernels.pack(forces, self.design, act,
+                                                   self.observer.consts, float(s.sigma_a),
+                                                   self._emf)
+        self._sigma_v_kick = float(s.sigma_v_kick)
         self.mode = "rest"
-        self._traj = None
+        self._traj, self._T_f = None, 0.0   # the running trajectory and its T_f (s)
         self._pending: tuple | None = None
         self._i_pred = np.zeros(self.n)
         self._jerk_last = 0.0
+        self._t_now = 0.0
+        self._plan = (0.0, 0.0)   # (mean acceleration m/s^2, jerk m/s^3) of the last path
+        # commands sent and not yet applied, oldest first, each with the path it was made
+        # for; [0] is what the plant applies over the coming sample (module doc, Delay)
+        self._queue = deque([(np.zeros(self.n), self._plan)] * max(command_delay, 1))
+        self._warm_up()
         self._reset_sequence()
 
     # ---------------------------------------------------------------- sequencer
     def _reset_sequence(self) -> None:
         self._t0 = self._t_kick = self._t_settle = self._t_dwell = None
-        self._a_ref_prev = None
-        self._c_prev = None
+        self._a_ref_prev = math.nan   # a_r,k-1 (m/s^2); NaN: before the first sample
+        self._c_prev = math.nan       # jerk correction c of the last sample (m/s); NaN: none
         self.settled = False
         self.settle_timed_out = False
 
@@ -628,6 +675,7 @@ class MagneticController:
         kick = None
         if self._pending is not None:
             self._traj, volts, self._ref = self._pending
+            self._T_f = self._traj.T_f   # s, read once (a numpy property)
             self._pending = None
             self._reset_sequence()
             if volts is not None:
@@ -638,7 +686,7 @@ class MagneticController:
                 self.mode, self._t0 = "track", t
         if self.mode == "kick" and t >= self._t_kick + self.settings.t_kick - 1e-9:
             self.mode, self._t0 = "track", t
-        if self.mode == "track" and t - self._t0 >= self._traj.T_f - 1e-12:
+        if self.mode == "track" and t - self._t0 >= self._T_f - 1e-12:
             self.mode, self._t_settle = "settle", t
         if self.mode == "settle":
             self._check_settled(t)
@@ -657,162 +705,165 @@ class MagneticController:
         elif t - self._t_settle >= s.settle_timeout:
             self.mode, self.settle_timed_out = "rest", True
 
-    # ---------------------------------------------------------------- reference
-    def _reference(self, t: float) -> tuple[np.ndarray, float, float, float]:
-        """(xi_ref = [z_r, z_r', a_r,k-1], v_ff, a_r,k, jerk over the sample) at t (module doc)."""
-        T, tau = self.dt, t - self._t0
-        if self.mode == "settle":  # the final state, held from the end of the last sample on
-            z, dz, a_now, _ = self._ref.final
-            jerk = 0.0
-        else:
-            z, dz, _, jerk = self._ref.at(tau)
-            a_now = (self._ref.at(tau + T)[1] - dz) / T
-        a_prev = self._a_ref_prev
-        if a_prev is None:  # before its start the reference is taken at its initial acceleration
-            a_prev = self._ref.rows[0][2]
-        return np.array([z, dz, a_prev]), (a_now - a_prev) / T, a_now, jerk
-
     # --------------------------------------------------------------------- step
     def step(self, t: float, position: float, currents) -> ControlOutput:
         """One sample: measured position (m) and currents (n,) A at time t (s).
 
-        Returns the coil voltages to hold over [t, t + dt). A missing (None),
-        non-finite or misshaped measurement gives zero voltages (mode unchanged).
+        Returns the coil voltages to hold over [t, t + dt) (``command_delay`` 0) or
+        over [t + dt, t + 2 dt) (``command_delay`` 1; then the sequencer, the reference
+        and a kick request are at t + dt). A missing (None), non-finite or misshaped
+        measurement gives zero voltages (mode unchanged).
         """
-        position = math.nan if position is None else float(position)
-        i_meas = np.asarray(np.nan if currents is None else currents, dtype=float).ravel()
-        valid = (i_meas.shape == (self.n,) and math.isfinite(position)
-                 and bool(np.all(np.isfinite(i_meas))))
-        ob = self.observer
-        if not valid:
+        position, i_meas = self._measurement(position, currents)
+        if i_meas is None:
             return self._invalid_step(t)
+        ob = self.observer
         if not ob.ready:
-            ob.reset(float(position), self._accel(float(position), 0.0, i_meas))
+            ob.reset(position, self._accel(position, 0.0, i_meas))
         else:
-            ob.update(float(position))
+            ob.update(position)
+        saved = None
+        if self.command_delay:
+            # until t + d dt the plant applies the commands already sent: predict across them
+            # (the observer's own prior moves on by one sample, the rest on a copy)
+            self._hold_prediction(t, i_meas, *self._queue[0])
+            saved = self._save() if self.command_delay > 1 else None
+            for j in range(1, self.command_delay):
+                self._hold_prediction(t + j * self.dt, self._i_pred, *self._queue[j])
+            t, i_meas = t + self.command_delay * self.dt, self._i_pred
         kick = self._advance_mode(t)
         self._t_now = t
-        self._set_base()
-        diag: dict[str, Any] = {"valid": True, "z_hat": ob.z, "dz_hat": ob.dz, "ddz_hat": ob.ddz,
-                                "bias": ob.bias}
+        z, dz, bias = ob.s.tolist()
+        ddz = ob.a_model + bias   # ob.ddz
+        diag: dict[str, Any] = {"valid": True, "z_hat": z, "dz_hat": dz, "ddz_hat": ddz,
+                                "bias": bias}
         if self.mode in ("track", "settle"):
-            u, nodes = self._control(t, i_meas, diag)
+            u = self._control(t, i_meas, diag)
         else:
-            u, nodes = np.zeros(self.n), self._nodes(ob.ddz)
-        self._predict(i_meas, u, nodes)
+            u, self._plan = np.zeros(self.n), (ddz, 0.0)
+        if saved is not None:
+            self._restore(saved, kick is not None)
+        self._queue.popleft()
+        self._queue.append((u, self._plan))
+        if not self.command_delay:
+            self._hold_prediction(t, i_meas, u, self._plan)
         diag.update(settled=self.settled, settle_timed_out=self.settle_timed_out)
         return ControlOutput(u, kick, self.mode, diag)
+
+    def _measurement(self, position, currents) -> tuple[float, np.ndarray | None]:
+        """(position m, currents (n,) A) as float and float array; currents None if invalid."""
+        position = math.nan if position is None else float(position)
+        if not (type(currents) is np.ndarray and currents.dtype == _F64 and currents.ndim == 1
+                and currents.flags.c_contiguous and currents.flags.writeable):
+            # the kernels are compiled for writeable, contiguous float arrays
+            currents = np.array(np.nan if currents is None else currents, dtype=float).ravel()
+        return position, currents if kernels.valid_sample(position, currents, self.n) else None
+
+    def _save(self) -> tuple:
+        """The observer and prediction state, to predict ahead on a copy."""
+        ob = self.observer
+        return (ob.s.copy(), ob.P.copy(), ob.a_model, self._i_pred, self._jerk_last,
+                self._t_now)
+
+    def _restore(self, saved: tuple, kicked: bool) -> None:
+        ob = self.observer
+        ob.s, ob.P, ob.a_model, self._i_pred, self._jerk_last, self._t_now = saved
+        if kicked:  # the kick's bias reset belongs to the real observer too
+            ob.reset_bias(0.0)
+
+    def missed(self, t: float) -> None:
+        """The sample at t (s) never reached the controller: predict over it.
+
+        The plant applied the command due then; in the slot that this sample's answer
+        would have had it holds the newest command it has (the contract's real-time
+        rule). The sequencer does not advance.
+        """
+        if self.observer.ready:
+            self._hold_prediction(t, self._i_pred, *self._queue[0])
+        last = self._queue[-1]
+        self._queue.popleft()
+        self._queue.append(last)
 
     def _invalid_step(self, t: float) -> ControlOutput:
         """No valid measurement: zero volts; the observer and the currents are predicted."""
         u = np.zeros(self.n)
         self._t_now = t
         if self.observer.ready:
-            self._set_base()
-            self._predict(self._i_pred, u, self._nodes(self.observer.ddz))
+            held = self._queue[0][0] if self.command_delay else u
+            self._hold_prediction(t, self._i_pred, held, (self.observer.ddz, 0.0))
+        self._queue.popleft()
+        self._queue.append((u, self._plan))
         return ControlOutput(u, None, self.mode, {"valid": False})
 
     def _accel(self, z: float, dz: float, i_mean) -> float:
         return model_acceleration(z, dz, i_mean, self.forces, self.act)
 
-    def _set_base(self) -> None:
-        """Cache (z, z', F_pm, f_em) at the present estimate for :meth:`_nodes`."""
+    # ------------------------------------------------------ prediction (observer, coils)
+    def _hold_prediction(self, t: float, i_k: np.ndarray, u: np.ndarray, plan: tuple) -> None:
+        """Observer and currents over [t, t + dt) from currents ``i_k`` (n,) A, with the
+        command ``u`` (n,) V the plant applies and the path ``plan`` it was made for.
+
+        ``plan`` = (a m/s^2, jerk m/s^3): the path z(tau) = z + z' tau + a_0 tau^2 / 2 +
+        jerk tau^3 / 6 (a_0 = a - jerk T / 2) from the present estimate, along which
+        the magnet forces are taken as Simpson means (module doc, Linearisation).
+        The interval-mean current of u (coil transient from i_k meeting f_em at the
+        sample start, none while resting on the piezo) gives the sample-mean model
+        acceleration and jerk; the observer predicts with them, and the currents at
+        the sample end, Phi i_k + Gamma (u - e), become the next ``_i_pred``
+        (:func:`controller_kernels.hold_prediction`).
+        """
+        self._t_now = t
+        self._plan = plan
+        floor, sigma_v = True, 0.0
+        if self.mode == "kick":   # no floor; the kick's velocity impulse at first
+            floor = False
+            if t < self._t_kick + self.settings.kick_impulse_time - 1e-12:
+                sigma_v = self._sigma_v_kick
         ob = self.observer
-        z = ob.z
-        self._base = (z, ob.dz, self.forces.F_pm(z), self.forces.f_em(z))
-        self._resting = ob.resting()
+        i_next = np.empty(self.n)
+        ob.a_model, self._jerk_last = kernels.hold_prediction(
+            ob.s, ob.P, ob.a_model, i_k, u, plan[0], plan[1], floor, sigma_v, self._C,
+            self._M, self._tab, i_next)
+        self._i_pred = i_next
 
-    def _nodes(self, a: float, jerk: float = 0.0) -> tuple:
-        """Forces over the coming sample for mean acceleration ``a`` (m/s^2) and ``jerk`` (m/s^3).
+    # ------------------------------------------------------------------ control law
+    def _control(self, t: float, i_k: np.ndarray, diag: dict) -> np.ndarray:
+        """Outer law (27) on the sampled flat system, then discrete eq. (26) and inner law (18).
 
-        Along z(tau) = z + z' tau + a_0 tau^2 / 2 + jerk tau^3 / 6, a_0 = a - jerk T / 2,
-        returns (z_mid m, dz_mid m/s, F_bar N, f_bar (n,) N/A, f_mid (n,) N/A,
-        f_0 (n,) N/A, f_1 (n,) N/A, F_1 - F_0 N): Simpson means of F_pm and f_em,
-        f_em at the middle, start and end, and the change of F_pm.
+        Compiled as :func:`controller_kernels.control`: the reference xi_ref =
+        [z_r, z_r', a_r,k-1] and v_ff at t (``reference``), eq. (27)
+        v = v_ff + K_zd (xi_ref - xi_hat) and a_cmd = z''_hat + T v (``outer_law``),
+        then r from the sample-mean force (26) and u = -K_d i_k + S_d r f_mid + e
+        (18), saturated (``voltages``). The jerk correction of the reference (module
+        doc) uses the model jerk of the previous sample; a second pass with the jerk
+        at the new current changed the tracking error by < 0.05 um. ``i_k`` (n,) A the
+        currents at t; returns u (n,) V and adds xi_ref (3,), v, a_cmd, r, F_em, jerk,
+        saturated, tau to ``diag``.
         """
-        T, fo = self.dt, self.forces
-        z0, dz0, F0, f0 = self._base
-        a0 = a - 0.5 * T * jerk
-        zm = z0 + 0.5 * T * dz0 + 0.125 * T * T * a0 + T ** 3 / 48.0 * jerk
-        z1 = z0 + T * dz0 + 0.5 * T * T * a0 + T ** 3 / 6.0 * jerk
-        fm, f1 = fo.f_em(zm), fo.f_em(z1)
-        F1 = fo.F_pm(z1)
-        F_bar = (F0 + 4.0 * fo.F_pm(zm) + F1) / 6.0
-        f_bar = (f0 + 4.0 * fm + f1) / 6.0
-        return zm, dz0 + 0.5 * T * a - T * T / 8.0 * jerk, F_bar, f_bar, fm, f0, f1, F1 - F0
+        ob, jerk = self.observer, self._jerk_last
+        u = np.empty(self.n)
+        tau, settle = float(t - self._t0), self.mode == "settle"
+        (z_r, dz_r, a_prev, v, a_cmd, r, F_des, saturated, self._c_prev,
+         self._a_ref_prev) = kernels.control(
+            ob.s, ob.a_model, i_k, self._ref.table, tau, settle, jerk, self._c_prev,
+            self._a_ref_prev, self._C, self._M, self._tab, u)
+        self._plan = (a_cmd, jerk)
+        diag.update(xi_ref=np.array([z_r, dz_r, a_prev]), v=v, a_cmd=a_cmd, r=r, F_em=F_des,
+                    jerk=jerk, saturated=saturated, tau=t - self._t0)
+        return u
 
-    def _mean_force_map(self, nodes) -> tuple[np.ndarray, np.ndarray]:
-        """(g, h) with interval-mean coil force = g . i_ss + h . i_k (N).
-
-        i(tau) = i_ss + exp(A tau) (i_k - i_ss), i_ss = R^-1 (u - e): the steady
-        part meets the mean f_bar, the transient (tens of us) the start value f_0.
-        Resting on the piezo, the contact carries the load while a lifting current
-        rises, so the transient is left out there.
-        """
-        f_bar, f0 = nodes[3], nodes[5]
-        if self._resting:
-            return f_bar, np.zeros_like(f0)
-        h = self._Psi.T @ f0
-        return f_bar - h, h
-
-    def _jerk(self, nodes, i_bar: np.ndarray, a: float) -> float:
-        """Model jerk (m/s^3) within the sample from the end-point forces of ``nodes``."""
-        dF = nodes[7] + float((nodes[6] - nodes[5]) @ i_bar)
-        return dF / (self._m * self.dt) - self._cf / self._m * a
-
-    def _control(self, t: float, i_k: np.ndarray, diag: dict):
-        """Outer law (27) on the sampled flat system, discrete eq. (26), inner law (18).
-
-        The jerk correction of the reference (module doc) uses the model jerk of
-        the previous sample; a second pass with the jerk at the new current
-        changed the tracking error by < 0.05 um.
-        """
-        ob, T, m = self.observer, self.dt, self._m
-        xi_hat = np.array([ob.z, ob.dz, ob.ddz])
-        ref, v_ff, a_ref, jerk_ref = self._reference(t)
-        jerk = self._jerk_last
-        c = (jerk - jerk_ref) * T * T / 12.0
-        ref[1] += c
-        dc = 0.0 if self._c_prev is None else (c - self._c_prev) / T
-        self._c_prev = c
-        a_ref += dc
-        v_ff += dc / T
-        self._a_ref_prev = a_ref
-        v = v_ff + float(self._K_zd @ (ref - xi_hat))
-        a_cmd = xi_hat[2] + T * v
-        nodes = self._nodes(a_cmd, jerk)
-        dz_mid, F_bar, f_bar, f_mid = nodes[1:5]
-        F_des = m * (a_cmd - ob.bias + self._g) + self._cf * dz_mid - F_bar
-        g, h = self._mean_force_map(nodes)
-        # u = -K_d i_k + S_d r f_mid + e  =>  i_ss = -R^-1 K_d i_k + r R^-1 S_d f_mid
-        r = ((F_des - float(h @ i_k) + float(g @ (self._RK @ i_k)))
-             / max(float(g @ (self._RS @ f_mid)), _TINY))
-        u = -self._K_d @ i_k + self._S_d @ (r * f_mid)
-        if self._emf:
-            u = u + f_bar * dz_mid
-        u_sat = np.minimum(np.maximum(u, -self._u_max), self._u_max)
-        diag.update(xi_ref=ref, v=v, a_cmd=a_cmd, r=r, F_em=F_des, jerk=jerk,
-                    saturated=bool(np.any(u_sat != u)), tau=t - self._t0)
-        return u_sat, nodes
-
-    def _predict(self, i_k, u, nodes) -> None:
-        """Observer prediction with the interval-mean current of the applied voltage u (V)."""
-        ob, fo, m = self.observer, self.forces, self._m
-        z_mid, dz_mid, F_bar, f_bar = nodes[:4]
-        w = u - f_bar * dz_mid if self._emf else u
-        i_bar = self._Psi @ i_k + self._IPsiRinv @ w
-        g, h = self._mean_force_map(nodes)
-        F_em = float(g @ (self._R_inv @ w)) + float(h @ i_k)
-        a = (F_bar + F_em - self._cf * dz_mid) / m - self._g
-        self._jerk_last = self._jerk(nodes, i_bar, a)
-        # stiffness d a/d z for the covariance: secant over the sample, else the slope
-        dz_path = self.dt * dz_mid
-        if abs(dz_path) > 1e-9:
-            kappa = (self._jerk_last + self._cf / m * a) * self.dt / dz_path
-        else:
-            kappa = (fo.dF_pm(z_mid) + float(fo.df_em(z_mid) @ i_bar)) / m
-        kick = self.mode == "kick"
-        impulse = kick and self._t_now < self._t_kick + self.settings.kick_impulse_time - 1e-12
-        ob.predict(a, kappa, self._cf / m, self.settings.sigma_a, self._jerk_last, floor=not kick,
-                   sigma_v=self.settings.sigma_v_kick if impulse else 0.0)
-        self._i_pred = self._Phi @ i_k + self._Gamma @ w
+    def _warm_up(self) -> None:
+        """Call every kernel once on scratch data: numba compiles them (a fresh checkout) or
+        loads its cache here, in the constructor, not in the first sample of a run."""
+        ob = ForceModelObserver(self.dt, self.settings, self.observer.z_floor)
+        ob.reset(self.observer.z_floor, 0.0)
+        i, u = np.zeros(self.n), np.zeros(self.n)
+        kernels.valid_sample(ob.z, i, self.n)
+        ob.update(ob.z)
+        ob.predict(0.0, 0.0, 0.0, 0.0)
+        kernels.hold_prediction(ob.s, ob.P, 0.0, i, u, 0.0, 0.0, True, 0.0, self._C, self._M,
+                                self._tab, np.empty(self.n))
+        ref = np.zeros((2, 5))
+        ref[1, 0] = self.dt
+        kernels.control(ob.s, 0.0, i, ref, 0.0, False, 0.0, math.nan, math.nan, self._C,
+                        self._M, self._tab, u)
