@@ -78,10 +78,13 @@ class Graph:
         self._echo = echo
         self._lock = threading.Lock()
 
-    def start(self, name: str, exe: str, args: list[str] | None = None) -> Node:
+    def start(self, name: str, exe: str, args: list[str] | None = None, *,
+              prefix: list[str] | None = None, env: dict[str, str] | None = None) -> Node:
+        """Start node executable ``exe``; ``prefix`` runs it under another command (such as
+        ``ip netns exec NAME``), ``env`` replaces the graph's environment for this node."""
         node = Node(name, exe, list(args or []))
-        cmd = [str(executable(exe, self.env)), *node.args]
-        node.proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
+        cmd = [*(prefix or ()), str(executable(exe, self.env)), *node.args]
+        node.proc = subprocess.Popen(cmd, env=env or self.env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, bufsize=1,
                                      start_new_session=True)
         threading.Thread(target=self._pump, args=(node,), daemon=True).start()
@@ -160,11 +163,22 @@ def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrid
     return args
 
 
+def realtime_cores(node_name: str) -> tuple[str, ...]:
+    """Default pinning of a real-time graph: plant on core 0, its controller on core 1
+    (on two cores this lifted the commands the plant applies from 80 % to 90 %, bench/);
+    a ``-p cpu_core:=...`` override wins."""
+    if (os.cpu_count() or 1) < 2:
+        return ()
+    core = {"plant_simulator": "0", "magnetic_controller": "1", "sphere_controller": "1"}
+    return (f"cpu_core:={core[node_name]}",) if node_name in core else ()
+
+
 def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrides=()) -> None:
     """Start every node of graph ``name`` in ``graph``; lock-step nodes follow /clock."""
     mode = "lockstep" if lockstep else "realtime"
     for node_name, exe, own, *fixed in GRAPHS[name]:
-        ov = [*(fixed[0] if fixed else ()), *overrides]
+        pinned = () if lockstep else realtime_cores(node_name)
+        ov = [*(fixed[0] if fixed else ()), *pinned, *overrides]
         ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
                   else f"use_sim_time:={'true' if lockstep else 'false'}")
         graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov))

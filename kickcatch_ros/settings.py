@@ -91,6 +91,13 @@ class ParamSpec:
                 f"parameter '{self.name}' = {v!r} is outside [{self.lo}, {self.hi}] ({self.doc})")
 
 
+# Process-level parameters every real-time node declares (kickcatch_ros.ros.runner applies them).
+PROCESS_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("cpu_core", "int", "CPU core this process (all its threads) runs on; -1 = any",
+              -1, 1023, default=-1),
+)
+
+
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SettingsError(f"parameter '{name}' must be a number, got {value!r}")

@@ -11,4 +11,6 @@ magnetic_controller:
     rest_tolerance_m: 1.0e-4      # m, a move starts only this close to a resting position
     n_sigma: 4                    # sigma parameters of on-demand plans
     feedback_period_s: 0.005      # s plant time between MoveTo feedback messages
+    command_delay_samples: 3      # real time: = the plant's command_delay_samples (compensated by prediction); 0 under sim time
+    cpu_core: -1                  # core of this process and its threads; -1 = any
     executor: events              # events (rclpy.experimental.EventsExecutor, ~2x the default in bench/) | default

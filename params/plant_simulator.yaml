@@ -15,6 +15,7 @@ plant_simulator:
     initial_state: rest               # rest (on the piezo) | equilibrium0, equilibrium1, ...
     cmd_timeout_s: 0.01               # watchdog: no valid coil command for this long (plant time) -> 0 V
     stale_command_s: 0.005            # a command stamped older than this (realtime) is rejected
+    command_delay_samples: 3          # realtime: the answer to sample k is applied from sample k + this (1.5 ms: covers the measured rclpy round trip; msg_schemas/README.md)
     lockstep:
       handshake_timeout_s: 1.0        # wall s to wait for a sample's command, then it is lost (generous: a loaded machine stalls)
       wait_for_first_command: true    # hold t = 0 until the first command arrives (PX4 SITL style)
@@ -29,6 +30,7 @@ plant_simulator:
     publish_ground_truth: true        # magnetic/ground_truth (never needed by controllers)
     diagnostics_period_s: 0.1         # /diagnostics period, plant time
     executor: events                  # events (rclpy.experimental.EventsExecutor) | default (SingleThreadedExecutor)
+    cpu_core: -1                      # core of this process and its threads; -1 = any (`kickcatch launch` pins real-time graphs: README)
     # actuator: sphere (the micromirror; physical parameters: params/sphere_actuator.yaml)
     sphere:
       fidelity: full                  # full (28-state model, run it in lock-step) | discrete (eq. 52 table, fast)

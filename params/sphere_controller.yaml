@@ -11,6 +11,7 @@ sphere_controller:
     load_state: false                 # start pre-learned from state_file
     wait_for_reference: false         # true: no answer (lock-step: no plant time) before a sphere/reference message
     diagnostics_period_s: 0.1         # s wall between /diagnostics messages
+    cpu_core: -1                      # core of this process and its threads; -1 = any
     executor: events                  # events (rclpy.experimental.EventsExecutor) | default
     sphere:
       loop:

@@ -396,7 +396,9 @@ def test_replayed_sensors_reproduce_the_recorded_commands(controller, tmp_path_f
 
 
 def test_recorder_drops_nothing_from_a_realtime_plant_at_2khz(tmp_path):
-    """Real-time mode: the plant's 2 kHz timer, ~6,000 messages/s; every sample is in the bag."""
+    """Real-time mode: the plant's 2 kHz timer, ~6,000 messages/s; every sample the plant
+    published is in the bag. (A late tick skips publications, counted as overruns: the
+    bag's gaps are exactly those, checked against the plant's own recorded counters.)"""
     topics = ("/magnetic/position", "/magnetic/currents", "/magnetic/ground_truth")
     with Graph(dict(os.environ), echo=False) as graph:
         graph.start("plant", "plant_simulator", plant_args(clock_mode="realtime", seed=SEED))
@@ -410,10 +412,22 @@ def test_recorder_drops_nothing_from_a_realtime_plant_at_2khz(tmp_path):
         time.sleep(0.1)
         summary = last_json(rec.lines)
     bag = Bag(tmp_path / "rt")
+    timing = []                      # (stamp, published so far) from the plant's diagnostics
+    for m in bag.messages(["/diagnostics"]):
+        for st in bag.decode(m).status:
+            if st.name == "plant_simulator: timing":
+                timing.append((header_stamp_ns(m.data),
+                               int({kv.key: kv.value for kv in st.values}["published"])))
+    recorded = {t: sorted(by_stamp(bag, t)) for t in topics}
+    # compare from the first diagnostics after every topic matched, up to the last one (the
+    # recorder starts and stops between the topics of one sample)
+    begin = max(stamps[0] for stamps in recorded.values())
+    (s0, n0), (s1, n1) = next(d for d in timing if d[0] >= begin), timing[-1]
+    assert n1 - n0 >= 1000, timing
+    window = {t: [s for s in stamps if s0 < s <= s1] for t, stamps in recorded.items()}
     for topic in topics:
-        stamps = sorted(by_stamp(bag, topic))
-        gaps = [b - a for a, b in zip(stamps, stamps[1:]) if b - a != 500_000]
-        assert len(stamps) >= 2000 and not gaps, (topic, len(stamps), gaps[:5])
+        assert window[topic] == window["/magnetic/position"], topic
+        assert len(window[topic]) == n1 - n0, topic
         assert summary["topics"][topic]["received"] == summary["topics"][topic]["written"]
 
 

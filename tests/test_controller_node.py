@@ -14,7 +14,8 @@ from ros_helpers import DEEP  # noqa: E402
 
 from kickcatch_ros.ros.controller_node import MagneticControllerNode  # noqa: E402
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
-from kickcatch_ros.ros.plant_node import QOS, TOPICS  # noqa: E402
+from kickcatch_ros.contract import MAGNETIC as TOPICS  # noqa: E402
+from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
 from kickcatch_ros.settings import SettingsError  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -71,16 +72,66 @@ def test_one_command_per_sample_stamped_like_the_measurement(rig):
     assert all(np.all(np.isfinite(c.voltage)) and len(c.voltage) == 2 for c in fake.cmds)
 
 
-def test_mismatched_halves_and_old_samples_are_not_controlled(rig):
+def test_mismatched_halves_are_not_controlled(rig):
     node, fake, ex = rig
     fake.sample(1_000_000, cur_stamp=1_500_000)     # halves of different samples
     spin_for(ex, 0.1)
     assert node.steps == 0
     fake.sample(2_000_000)
     spin_for(ex, 0.1)
-    fake.sample(1_000_000)                          # older than the last one answered
-    spin_for(ex, 0.1)
     assert node.steps == 1
+
+
+def loop_values(fake):
+    """The newest 'magnetic_controller: loop' diagnostic values."""
+    st = [s for a in fake.diag for s in a.status if s.name == "magnetic_controller: loop"]
+    return {kv.key: kv.value for kv in st[-1].values} if st else {}
+
+
+def test_lost_samples_are_counted_and_predicted_over(rig):
+    """Real time: samples that never arrive (a late plant tick, the keep-last-1 queue) are
+    counted as dropped, and the core predicts across them (ctrl.missed)."""
+    node, fake, ex = rig
+    missed = []
+    orig = node.ctrl.missed
+    node.ctrl.missed = lambda t: (missed.append(t), orig(t))
+    for k in (0, 1, 2, 5, 6, 9):                    # samples 3, 4, 7, 8 lost
+        fake.sample(k * 500_000)
+        spin_for(ex, 0.01)
+    assert node.steps == 6 and node.loop.dropped == 4
+    assert missed == pytest.approx([1.5e-3, 2.0e-3, 3.5e-3, 4.0e-3])
+    spin_for(ex, 0.6)
+    assert loop_values(fake)["dropped"] == "4"
+
+
+def test_stamps_going_back_restart_the_controller_instead_of_ignoring_the_plant(rig):
+    """A restarted plant starts its stamps again: the controller starts afresh and answers
+    the new samples (it used to ignore them as old and report stale data forever)."""
+    node, fake, ex = rig
+    for k in range(10, 20):
+        fake.sample(k * 500_000)
+        spin_for(ex, 0.005)
+    core = node.ctrl
+    for k in range(5):                               # the new plant: t = 0 again
+        fake.sample(k * 500_000)
+        spin_for(ex, 0.01)
+    assert node.ctrl is not core and node.loop.resyncs == 1
+    assert node.steps == 15
+    answered = {from_msg_time(c.header.stamp) for c in fake.cmds}
+    assert {k * 500_000 for k in range(5)} <= answered
+
+
+def test_stamps_off_the_sample_grid_are_refused_with_an_error(rig):
+    """A plant at another rate (1.5 sample periods apart): the design would be wrong, so no
+    control, 0 V and an error, never a silent mismatch."""
+    node, fake, ex = rig
+    fake.sample(0)
+    spin_for(ex, 0.02)
+    for k in range(1, 6):
+        fake.sample(k * 750_000)
+        spin_for(ex, 0.01)
+    assert node.steps == 1 and node.loop.off_grid == 5
+    assert all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
 
 
 def test_nonfinite_measurement_gives_zero_volts(rig):

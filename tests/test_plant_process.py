@@ -1,6 +1,8 @@
 """The plant in its own OS process, driven from this test process over real DDS."""
 import math
 import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 # The events executor keeps up with kHz topics in one Python process; the default does not.
 from rclpy.experimental import EventsExecutor  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
 from ros_helpers import Responder, Spinner, wait_until  # noqa: E402
 
 from kickcatch_ros.launch import Graph, share_dir  # noqa: E402
@@ -33,44 +36,84 @@ def finite(msgs, field):
     return all(np.all(np.isfinite(np.asarray(getattr(m, field), dtype=float))) for m in msgs)
 
 
-def test_realtime_plant_obeys_commands_and_its_watchdog_fires(ros_context):
+def timing(resp):
+    """The newest 'plant_simulator: timing' values."""
+    st = resp.statuses("plant_simulator: timing")
+    return {kv.key: kv.value for kv in st[-1].values} if st else {}
+
+
+def counters(resp):
+    st = resp.statuses("plant_simulator: commands")
+    return {kv.key: kv.value for kv in st[-1].values} if st else {}
+
+
+def test_realtime_plant_at_the_defaults_keeps_wall_time_and_obeys_commands(ros_context):
+    """clock_mode realtime and every other parameter at its default (2 kHz, stale_command_s
+    5 ms, cmd_timeout_s 10 ms): plant time follows the wall clock however late the ticks
+    (counted as overruns), commands stamped like the samples are applied, bad stamps are
+    rejected and counted, a stalled plant process catches up, silence trips the watchdog."""
     with Graph(dict(os.environ), echo=False) as graph:
-        # 1 kHz and no ground truth: this test process must keep up with every message
-        graph.start("plant", "plant_simulator", plant_args(clock_mode="realtime",
-                                                           cmd_timeout_s=0.05,
-                                                           stale_command_s=10.0,
-                                                           sample_rate_hz=1000.0,
-                                                           publish_ground_truth="false"))
-        # a command every 5 ms keeps the 50 ms watchdog fed even on a loaded machine
-        resp = Responder(ros_context, voltage=[3.0, 3.0], every=5)
+        plant = graph.start("plant", "plant_simulator", plant_args(clock_mode="realtime"))
+        resp = Responder(ros_context, voltage=[3.0, 3.0])
         ex = EventsExecutor(context=ros_context)
         ex.add_node(resp.node)
         spin = Spinner(ex)
         try:
             # commands reach the coils: the current settles at R^-1 u (3 V / 281 ohm)
-            # (the first answers after start-up may be stale while the plant warms up)
             assert wait_until(lambda: resp.cur and abs(resp.cur[-1].current[0] - 3.0 / 281.0)
                               < 1e-4, 60.0), graph.nodes[0].lines[-5:]
-            # bad commands over DDS are rejected and counted, nothing breaks
+            assert wait_until(lambda: int(counters(resp).get("accepted", "0")) > 500, 10.0)
+            # stamps are the samples' true times: the newest is never far behind the wall
+            # clock (the old tick counter fell 0.6 s behind per second under this load)
+            lag = time.time_ns() - from_msg_time(resp.pos[-1].header.stamp)
+            assert 0 <= lag < 50e6, lag
+            t = timing(resp)
+            assert int(t["published"]) > 0 and "overruns" in t and "command_age_p99_ms" in t
+
+            # bad stamps over DDS: an hour ahead, and one older than the newest accepted
             stamp = resp.pos[-1].header.stamp
-            resp.send([math.nan, 0.0], stamp)
-            resp.send([1.0, 2.0, 3.0], stamp)
-            assert wait_until(lambda: any(
-                {kv.key: kv.value for kv in s.values}.get("rejected_nonfinite") == "1"
-                and {kv.key: kv.value for kv in s.values}.get("rejected_length") == "1"
-                for s in resp.statuses("plant_simulator: commands")), 10.0)
-            # silence: the watchdog zeroes the coils and reports ERROR
+            stale0 = int(counters(resp)["rejected_stale"])
+            future = Time(sec=stamp.sec + 3600, nanosec=stamp.nanosec)
+            resp.send([1.0, 1.0], future)
+            resp.send([1.0, 1.0], Time(sec=stamp.sec - 1, nanosec=stamp.nanosec))
+            assert wait_until(lambda: int(counters(resp)["rejected_stale"]) >= stale0 + 2, 10.0)
+            # malformed commands with a fresh stamp (sent again until seen: the responder's
+            # answer to a newer sample may overtake one, and then it is older: backwards)
+            def malformed_seen():
+                for bad in ([math.nan, 0.0], [1.0, 2.0, 3.0]):
+                    resp.send(bad, resp.pos[-1].header.stamp)
+                c = counters(resp)
+                return int(c.get("rejected_nonfinite", "0")) >= 1 and \
+                    int(c.get("rejected_length", "0")) >= 1
+            assert wait_until(malformed_seen, 10.0, poll=0.2)
+
+            # a stalled plant process: plant time catches up with the wall clock
+            over0 = int(timing(resp)["overruns"])
+            os.kill(plant.proc.pid, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(plant.proc.pid, signal.SIGCONT)
+            assert wait_until(lambda: int(timing(resp)["overruns"]) >= over0 + 500, 10.0)
+            lag = time.time_ns() - from_msg_time(resp.pos[-1].header.stamp)
+            assert 0 <= lag < 50e6, lag
+
+            # silence: the watchdog zeroes the coils within cmd_timeout_s and reports ERROR
             resp.answer = False
+            last_sent = time.time_ns()
             assert wait_until(lambda: any(
                 s.level == b"\x02" and "watchdog" in s.message
-                for s in resp.statuses("plant_simulator: commands")), 10.0), [
-                    (s.level, s.message) for s in resp.statuses("plant_simulator: commands")][-3:]
+                for s in resp.statuses("plant_simulator: commands")), 10.0)
             assert wait_until(lambda: abs(resp.cur[-1].current[0]) < 1e-4, 5.0)
         finally:
             spin.stop()
         assert finite(resp.pos, "position") and finite(resp.cur, "current")
-        rates = np.diff([from_msg_time(m.header.stamp) for m in resp.pos]) * 1e-9
-        assert np.median(rates) == pytest.approx(1e-3, rel=0.2)     # 1 kHz
+    # the first ground-truth sample with the coils at 0 V after the silence began: within
+    # cmd_timeout_s, plus the command delay (3 samples), the oldest accepted age and a sample
+    zero = next(from_msg_time(m.header.stamp) for m in resp.truth
+                if from_msg_time(m.header.stamp) > last_sent - 6e6 and max(m.coil_voltage) == 0.0)
+    assert zero - last_sent <= (0.010 + 0.005 + (3 + 1) * 0.0005) * 1e9
+    # the stamps step by one sample period (2 kHz) or a whole number of them (overruns)
+    steps = np.diff([from_msg_time(m.header.stamp) for m in resp.pos])
+    assert np.all(steps % 500_000 == 0) and np.all(steps > 0)
 
 
 def lockstep_run(ctx, samples, seed):

@@ -16,11 +16,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from kickcatch_ros.contract import COMMAND_DELAY_SAMPLES
 from kickcatch_ros.magnetic import model
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
-from kickcatch_ros.settings import ParamSpec, SampledSettings, validated
+from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SampledSettings, validated
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("actuator", "str", "which rig this plant emulates (one per process)",
@@ -36,6 +37,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               default=0.01),
     ParamSpec("stale_command_s", "float", "s, oldest accepted command stamp (realtime)", 1e-4,
               10.0, default=0.005),
+    ParamSpec("command_delay_samples", "int", "samples from the sample a command answers to "
+              "the sample it is applied from (realtime)", 1, 4, default=COMMAND_DELAY_SAMPLES),
     ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command",
               1e-3, 60.0, default=1.0),
     ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
@@ -57,6 +60,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               choices=("events", "default"), default="events"),
     ParamSpec("diagnostics_period_s", "float", "s, diagnostics period (plant time)", 1e-3,
               100.0, default=0.1),
+    *PROCESS_SPECS,
 )
 
 
@@ -190,23 +194,36 @@ class MagneticPlant:
         old its stamp is (s, plant clock). Out-of-range values are saturated
         at +-max_voltage and counted, not rejected.
         """
+        u, reason = self.check_coils(voltage, age_s)
+        if reason is None:
+            self.apply_coils(u)
+        return reason
+
+    def check_coils(self, voltage: Any, age_s: float) -> tuple[np.ndarray | None, str | None]:
+        """Validate a command on arrival: (saturated voltages (n,) V, None) or (None, reason).
+
+        Rejections and saturations are counted here; :meth:`apply_coils` applies it
+        (at once in lock-step, at its sample in real time)."""
         u = np.asarray(voltage, dtype=float).ravel()
         if u.shape != (self.act.n_coils,):
             self.stats.rejected_length += 1
-            return f"expected {self.act.n_coils} voltages, got {u.size}"
+            return None, f"expected {self.act.n_coils} voltages, got {u.size}"
         if not np.all(np.isfinite(u)):
             self.stats.rejected_nonfinite += 1
-            return "non-finite voltage"
+            return None, "non-finite voltage"
         if not math.isfinite(age_s) or age_s > self.settings["stale_command_s"]:
             self.stats.rejected_stale += 1
-            return f"stale command ({age_s * 1e3:.3f} ms old)"
+            return None, f"stale command ({age_s * 1e3:.3f} ms old)"
         lim = self.act.coil_u_max
         if np.any(np.abs(u) > lim):
             self.stats.saturated += 1
-        self.u_cmd = np.clip(u, -lim, lim)
+        return np.clip(u, -lim, lim), None
+
+    def apply_coils(self, u: np.ndarray) -> None:
+        """Hold checked voltages ``u`` (n,) V from now on; feeds the watchdog."""
+        self.u_cmd = u
         self.last_cmd_t = self.t
         self.stats.accepted += 1
-        return None
 
     def note_lost_command(self) -> None:
         """A lock-step handshake timed out: the held command stays, the loss counts."""

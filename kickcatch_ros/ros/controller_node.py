@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,27 +33,26 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
-from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, ControllerSettings,
-                                               MagneticController)
+from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, MAX_COMMAND_DELAY,
+                                               ControllerSettings, MagneticController)
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time, trajectory_from_msg
-from kickcatch_ros.ros.plant_node import QOS, TOPICS
+from kickcatch_ros import contract
+from kickcatch_ros.contract import DIAGNOSTICS
+from kickcatch_ros.contract import MAGNETIC as TOPICS
+from kickcatch_ros.ros.qos import GOAL as GOAL_QOS
+from kickcatch_ros.ros.qos import LOOP as LOOP_QOS
+from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
-from kickcatch_ros.ros.planner_node import SERVICE as PLAN_SERVICE
-from kickcatch_ros.settings import ParamSpec, SettingsError
+from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
 
-ACTION = "magnetic/move_to"
-GOAL_TOPIC = "magnetic/goal"
-# Latched: a controller or recorder that matches the sender late still gets the goal (DDS
-# discovery takes up to ~2 s here), and a replayed goal reaches a controller started late.
-GOAL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ACTION, GOAL_TOPIC, PLAN_SERVICE = TOPICS["move_to"], TOPICS["goal"], TOPICS["plan"]
+FIRST_SAMPLE_WAIT_S = 10.0   # s wall a goal waits for the first sensor sample
 GOAL_MAX_AGE_S = 1.0       # s of plant time: an older latched goal is dropped, not started
 PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
 SPECS = (
@@ -72,7 +72,28 @@ SPECS = (
               choices=("default", "events"), default="events"),
     ParamSpec("feedback_period_s", "float", "s plant time between action feedback messages",
               1e-4, 10.0, default=0.005),
+    ParamSpec("command_delay_samples", "int", "real time: samples from a measurement to the "
+              "application of its command (= the plant's); 0 under sim time (lock-step)", 1,
+              MAX_COMMAND_DELAY, default=contract.COMMAND_DELAY_SAMPLES),
+    *PROCESS_SPECS,
 )
+
+
+@dataclass
+class LoopStats:
+    """Counters of the sample stream as the controller saw it (/diagnostics)."""
+
+    dropped: int = 0        # samples that never reached the controller (or were replaced)
+    resyncs: int = 0        # stamps went backwards: a restarted plant
+    off_grid: int = 0       # stamp steps that are no multiple of the sample period
+    ages: deque = field(default_factory=lambda: deque(maxlen=2000))  # s, sample age at step
+
+    def values(self) -> dict[str, str]:
+        out = {k: str(getattr(self, k)) for k in ("dropped", "resyncs", "off_grid")}
+        if self.ages:
+            p50, p99 = np.percentile(np.fromiter(self.ages, float), (50, 99))
+            out |= {"sample_age_p50_ms": f"{p50 * 1e3:.3f}", "sample_age_p99_ms": f"{p99 * 1e3:.3f}"}
+        return out
 
 
 @dataclass
@@ -107,8 +128,10 @@ class MagneticControllerNode(Node):
         self.act = from_flat(flat, flat["setup"])
         self.forces = load_forces(self.act)
         self.dt = 1.0 / flat["sample_rate_hz"]
-        self.ctrl = MagneticController(self.act, self.forces, self.dt,
-                                       ControllerSettings.from_flat(flat))
+        self.dt_ns = round(1e9 / flat["sample_rate_hz"])
+        self.sim_time = self.get_parameter("use_sim_time").value
+        self.command_delay = 0 if self.sim_time else flat["command_delay_samples"]
+        self.ctrl = self._new_core()
         self.stable = list(find_equilibria(self.act, self.forces).stable_m)
         self.library = self._load_library(flat["library_file"])
         self._pos: tuple[int, float] | None = None
@@ -116,17 +139,19 @@ class MagneticControllerNode(Node):
         self._last_ns = -1
         self._last_wall = None
         self._stale = False
+        self.loop = LoopStats()
         self.move: Move | None = None
         self.steps = 0
         self.step_us = 0.0
         self.z_hat = math.nan
         self._u_last = np.zeros(self.act.n_coils)
 
+        self._cmd_msg = CoilVoltageCommand()
         self.pub_cmd = self.create_publisher(CoilVoltageCommand, TOPICS["coil_cmd"], QOS)
         self.pub_kick = self.create_publisher(PiezoKickCommand, TOPICS["kick_cmd"], QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, QOS)
-        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
+        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, LOOP_QOS)
+        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, LOOP_QOS)
         self.create_subscription(MoveGoal, GOAL_TOPIC, self.on_goal_msg, GOAL_QOS)
         self._goal_msgs: list[MoveGoal] = []
         self.plan_client = self.create_client(PlanTrajectory, PLAN_SERVICE)
@@ -157,20 +182,31 @@ class MagneticControllerNode(Node):
         self._cur = (from_msg_time(msg.header.stamp), np.asarray(msg.current, dtype=float))
         self._try_step()
 
+    def _new_core(self) -> MagneticController:
+        return MagneticController(self.act, self.forces, self.dt,
+                                  ControllerSettings.from_flat(self.p), self.command_delay)
+
     def _try_step(self) -> None:
-        """Control once both halves of one sample are in, and only once per stamp."""
+        """Control once both halves of one sample are in, and only once per stamp.
+
+        Only the newest sample is answered (keep-last 1 subscriptions); samples that
+        never arrived are counted and predicted over with the held command. Stamps
+        that go backwards mean a restarted plant: the controller starts afresh.
+        """
         if self._pos is None or self._cur is None or self._pos[0] != self._cur[0]:
             return
         ns = self._pos[0]
         if ns == self._last_ns:
             self._publish_cmd(self._u_last, ns)  # the plant offered the same sample again
             return
-        if ns < self._last_ns:
-            return  # older than what we already answered
+        if self._last_ns >= 0 and not self._check_spacing(ns):
+            return
         self._last_ns, self._last_wall = ns, time.monotonic()
         if self._stale:
             self._stale = False
             self.get_logger().info("sensor data back")
+        if not self.sim_time:
+            self.loop.ages.append((time.time_ns() - ns) * 1e-9)
         self._start_topic_goal(ns)
         t0 = time.perf_counter()
         out = self.ctrl.step(ns * 1e-9, self._pos[1], self._cur[1])
@@ -183,6 +219,41 @@ class MagneticControllerNode(Node):
         self._publish_cmd(out.u_coil, ns)
         if self.move is not None:
             self._book(ns * 1e-9, self._cur[1], out)
+
+    def _check_spacing(self, ns: int) -> bool:
+        """Book the stamp step from the last answered sample; False: do not control it."""
+        gap = contract.sample_gap(self._last_ns, ns, self.dt_ns)
+        off_grid = abs((ns - self._last_ns) - (gap + 1) * self.dt_ns) > self.dt_ns // 100
+        if gap < 0:
+            self.loop.resyncs += 1
+            self.get_logger().error(
+                f"sensor stamps went back {(self._last_ns - ns) * 1e-9:.4f} s (a restarted "
+                "plant?): controller restarted, any move aborted")
+            self._restart_core("aborted: sensor stamps went backwards (plant restarted)")
+            return True
+        if off_grid:
+            self.loop.off_grid += 1
+            self.get_logger().error(
+                f"sensor stamps {(ns - self._last_ns) * 1e-6:.4f} ms apart, not a multiple of "
+                f"this controller's {self.dt_ns * 1e-6:.4f} ms sample: check sample_rate_hz; "
+                "coils at 0 V", throttle_duration_sec=1.0)
+            self._restart_core("aborted: sensor stamps off the controller's sample grid")
+            self._last_ns = ns
+            self._publish_cmd(self._u_last, ns)
+            return False
+        self.loop.dropped += gap
+        for k in range(1, gap + 1):
+            self.ctrl.missed((self._last_ns + k * self.dt_ns) * 1e-9)
+        return True
+
+    def _restart_core(self, reason: str) -> None:
+        """A fresh controller core (coils off); a running move ends with ``reason``."""
+        self.ctrl = self._new_core()
+        self._u_last = np.zeros(self.act.n_coils)
+        self._goal_msgs.clear()
+        if self.move is not None and not self.move.done.done():
+            self.move.done.set_result(reason)
+        self.move = None if self.move is None or self.move.handle is None else self.move
 
     def on_goal_msg(self, msg: MoveGoal) -> None:
         due = from_msg_time(msg.start_time)
@@ -229,7 +300,8 @@ class MagneticControllerNode(Node):
         return None
 
     def _publish_cmd(self, u, ns: int) -> None:
-        cmd = CoilVoltageCommand(voltage=np.asarray(u, dtype=float).tolist())
+        cmd = self._cmd_msg   # reused: no allocation per sample
+        cmd.voltage = np.asarray(u, dtype=float).tolist()
         cmd.header.stamp = to_msg_time(ns)
         self.pub_cmd.publish(cmd)
 
@@ -241,11 +313,20 @@ class MagneticControllerNode(Node):
         self.pub_kick.publish(k)
 
     def check_stale(self) -> None:
-        """Steady-clock watchdog: no sensor sample for stale_timeout_s -> 0 V, abort, ERROR."""
+        """Steady-clock watchdog: no sensor sample for stale_timeout_s -> 0 V, abort, ERROR.
+
+        Under sim time (lock-step) plant time stops with the samples, so a wall-clock pause
+        is only reported: the move goes on when the samples return (a loaded machine
+        stalls the plant for 0.1-1 s now and then)."""
         if self._last_wall is None or self._stale:
             return
         age = time.monotonic() - self._last_wall
-        if age > self.p["stale_timeout_s"]:
+        if age > self.p["stale_timeout_s"] and self.sim_time:
+            self._stale = True
+            self.get_logger().error(f"no sensor sample for {age:.3f} s of wall time (plant "
+                                    "time is paused with them; the move waits)")
+            self.publish_diagnostics()
+        elif age > self.p["stale_timeout_s"]:
             self._stale = True
             self.ctrl.abort()
             self._u_last = np.zeros(self.act.n_coils)
@@ -275,6 +356,10 @@ class MagneticControllerNode(Node):
         req = goal_handle.request
         result = MoveTo.Result()
         try:
+            # a goal may come before the first sensor sample (the action server is found
+            # first): the position must be known before the start is judged
+            if not await self._wait_until(lambda: self.steps > 0, FIRST_SAMPLE_WAIT_S):
+                raise RuntimeError(f"no sensor sample within {FIRST_SAMPLE_WAIT_S:g} s")
             start, goal, goal_z = self._endpoints(req.goal_index)
             traj, kick = await self._trajectory(start, goal, req.kick_voltage)
         except (ValueError, RuntimeError) as exc:
@@ -341,17 +426,22 @@ class MagneticControllerNode(Node):
     def _planner_ready(self) -> Future:
         """A future that turns True once the planner service is discovered (DDS discovery takes
         up to ~2 s here), False after planner_timeout_s of wall time; the loop keeps running."""
+        return self._wait_until(self.plan_client.service_is_ready, self.p["planner_timeout_s"])
+
+    def _wait_until(self, condition, timeout_s: float) -> Future:
+        """A future that turns True once ``condition()`` holds, False after ``timeout_s`` of
+        wall time; polled every 50 ms by a steady-clock timer, the loop keeps running."""
         done = Future()
-        if self.plan_client.service_is_ready():
+        if condition():
             done.set_result(True)
             return done
-        deadline = time.monotonic() + self.p["planner_timeout_s"]
+        deadline = time.monotonic() + timeout_s
 
         def poll():
             if done.done():
                 return
-            if self.plan_client.service_is_ready() or time.monotonic() > deadline:
-                done.set_result(self.plan_client.service_is_ready())
+            if condition() or time.monotonic() > deadline:
+                done.set_result(bool(condition()))
                 self.destroy_timer(timer)
 
         timer = self.create_timer(0.05, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -380,9 +470,13 @@ class MagneticControllerNode(Node):
     # -------------------------------------------------------------- diagnostics
     def publish_diagnostics(self) -> None:
         level = DiagnosticStatus.ERROR if self._stale else DiagnosticStatus.OK
-        msg = "sensor data stale: coils at 0 V" if self._stale else self.ctrl.mode
+        msg = self.ctrl.mode
+        if self._stale:
+            msg = ("sensor data stale: plant time paused" if self.sim_time
+                   else "sensor data stale: coils at 0 V")
         values = {"mode": self.ctrl.mode, "steps": str(self.steps),
-                  "step_us": f"{self.step_us:.1f}", "z_hat_m": f"{self.z_hat:.7e}"}
+                  "step_us": f"{self.step_us:.1f}", "z_hat_m": f"{self.z_hat:.7e}",
+                  "command_delay_samples": str(self.command_delay), **self.loop.values()}
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status.append(DiagnosticStatus(level=level, name="magnetic_controller: loop",

@@ -29,22 +29,18 @@ from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
-from kickcatch_ros.ros.plant_base import QOS, SampledPlantNode
+from kickcatch_ros.contract import MAGNETIC as TOPICS
+from kickcatch_ros.ros.plant_base import SampledPlantNode
+from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
 
 PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
-TOPICS = {
-    "position": "magnetic/position",
-    "currents": "magnetic/currents",
-    "truth": "magnetic/ground_truth",
-    "coil_cmd": "magnetic/cmd/coil_voltage",
-    "kick_cmd": "magnetic/cmd/piezo_kick",
-    "reset": "magnetic/reset",
-}
 
 
 class PlantSimulator(SampledPlantNode):
     """ROS wrapper of the magnetic plant; see the module docstring."""
+
+    command_name = "coil command"
 
     def __init__(self, **node_kwargs):
         super().__init__("plant_simulator", **node_kwargs)
@@ -57,6 +53,7 @@ class PlantSimulator(SampledPlantNode):
         self.hardware_id = f"magnetic/{act.setup}"
         self.setup_sampling()
 
+        self._pos_msg, self._cur_msg = ProofMassPosition(), CoilCurrents()
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
         self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
         self.pub_truth = (self.create_publisher(MagneticState, TOPICS["truth"], QOS)
@@ -70,18 +67,13 @@ class PlantSimulator(SampledPlantNode):
 
     # ------------------------------------------------------------- commands
     def on_coil_cmd(self, msg: CoilVoltageCommand) -> None:
-        self._events += 1
-        age = self.command_age(from_msg_time(msg.header.stamp))
-        reason = (self.plant.command_coils(msg.voltage, age) if age != -math.inf
-                  else self._reject_future())
-        if reason is None:
-            self.answered()
-        else:
-            self.get_logger().warn(f"coil command rejected: {reason}", throttle_duration_sec=1.0)
+        self.on_command(from_msg_time(msg.header.stamp), msg.voltage)
 
-    def _reject_future(self) -> str:
-        self.plant.stats.rejected_stale += 1
-        return "stamped in the future of the plant clock"
+    def check_command(self, voltage, age: float):
+        return self.plant.check_coils(voltage, age)
+
+    def apply_checked(self, u) -> None:
+        self.plant.apply_coils(u)
 
     def on_kick_cmd(self, msg: PiezoKickCommand) -> None:
         self._events += 1
@@ -122,20 +114,16 @@ class PlantSimulator(SampledPlantNode):
     # -------------------------------------------------------------- samples
     def publish_sample(self) -> None:
         """Publish this sample's sensors (and truth, clock, diagnostics)."""
-        meas, truth = self.plant.measure(), self.plant.truth()
+        meas = self.plant.measure()
         if not (math.isfinite(meas.position) and np.all(np.isfinite(meas.currents))
-                and np.all(np.isfinite(truth.x))):
+                and np.all(np.isfinite(self.plant.x))):
             self.plant._hold_safe("non-finite measurement")
             return
         stamp = to_msg_time(self.stamp_ns())
-        pos = ProofMassPosition(position=meas.position)
-        cur = CoilCurrents(current=meas.currents.tolist())
-        pos.header.stamp = cur.header.stamp = stamp
         self.publish_clock_and_diagnostics(stamp)
-        self.pub_pos.publish(pos)
-        self.pub_cur.publish(cur)
-        if self.pub_truth is not None:
-            self.pub_truth.publish(self.truth_msg(truth, stamp))
+        self._publish_sensors(stamp, meas)
+        if self.truth_subscribed:
+            self.pub_truth.publish(self.truth_msg(self.plant.truth(), stamp))
 
     def truth_msg(self, truth, stamp: Time) -> MagneticState:
         i_d = self.plant.params.i_d
@@ -152,11 +140,15 @@ class PlantSimulator(SampledPlantNode):
     def publish_sample_again(self) -> None:
         """Republish the current sample's sensors without drawing new noise."""
         stamp = to_msg_time(self.stamp_ns())
-        meas = self.plant._delay[0]
-        pos = ProofMassPosition(position=meas.position)
-        cur = CoilCurrents(current=meas.currents.tolist())
-        pos.header.stamp = cur.header.stamp = stamp
         self.pub_clock.publish(Clock(clock=stamp))
+        self._publish_sensors(stamp, self.plant._delay[0])
+
+    def _publish_sensors(self, stamp: Time, meas) -> None:
+        """Position, then currents, of one sample (messages reused: no allocation per sample)."""
+        pos, cur = self._pos_msg, self._cur_msg
+        pos.header.stamp = cur.header.stamp = stamp
+        pos.position = meas.position
+        cur.current = meas.currents.tolist()
         self.pub_pos.publish(pos)
         self.pub_cur.publish(cur)
 

@@ -1,6 +1,8 @@
 """One way to run a node process: init, build, run, report bad parameters, shut down."""
 from __future__ import annotations
 
+import gc
+import os
 import sys
 from typing import Callable
 
@@ -28,6 +30,38 @@ def spin(node: Node, executor=None) -> int:
     return 0
 
 
+def prepare_process(node: Node) -> None:
+    """Before the loop: pin every thread to ``cpu_core`` (if declared and not -1) and
+    freeze the heap built so far, so that the garbage collector never walks the
+    imported libraries inside the loop (a full collection took milliseconds)."""
+    core = node.get_parameter("cpu_core").value if node.has_parameter("cpu_core") else -1
+    if core >= 0:
+        try:
+            for tid in os.listdir("/proc/self/task"):   # the DDS threads exist already
+                os.sched_setaffinity(int(tid), {core})
+        except OSError as exc:
+            raise SettingsError(f"parameter 'cpu_core' is {core}: cannot pin to it ({exc}); "
+                                f"this machine has cores 0..{(os.cpu_count() or 1) - 1}") from exc
+    _fine_timer_slack()
+    if os.environ.get("KC_FIFO"):
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(int(os.environ["KC_FIFO"])))
+    gc.collect()
+    gc.freeze()
+
+
+def _fine_timer_slack() -> None:
+    """Timed waits of this thread (and of threads it creates later, such as the events
+    executor's timer thread) wake within 1 us instead of Linux's default 50 us slack."""
+    if not os.environ.get("KC_SLACK", "1") == "1":
+        return
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(29, ctypes.c_ulong(1000), 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
+
+
 def run_node(make: Callable[[], Node], name: str, args=None,
              body: Callable[[Node], int | None] = spin) -> int:
     """Run ``body(make())`` in an initialised rclpy; return the process exit code.
@@ -39,6 +73,7 @@ def run_node(make: Callable[[], Node], name: str, args=None,
     node = None
     try:
         node = make()
+        prepare_process(node)
         rc = body(node)
         return 0 if rc is None else rc
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -36,26 +36,25 @@ from kickcatch_interfaces.srv import SaveControllerState, SetControllerMode
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
-from kickcatch_ros.ros.plant_base import QOS
+from kickcatch_ros.contract import DIAGNOSTICS
+from kickcatch_ros.contract import SPHERE as TOPICS
+from kickcatch_ros.ros.qos import LOOP as LOOP_QOS
+from kickcatch_ros.ros.qos import REFERENCE as REFERENCE_QOS
+from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
-from kickcatch_ros.ros.sphere_plant_node import TOPICS
-from kickcatch_ros.settings import ParamSpec, SettingsError
+from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
 from kickcatch_ros.sphere import experiments as ex
 from kickcatch_ros.sphere.action_control import (CONTROLLER_SPECS, ActionControlSettings,
                                                  Decision, SphereActionController)
 from kickcatch_ros.sphere.kick_loop import LOOP_SPECS, KickLoop, KickReport, LoopSettings, Reference
 
 NAME = "sphere_controller"
-REFERENCE_TOPIC = "sphere/reference"
-KICK_TOPIC = "sphere/controller/kick"
-# Latched: a controller or recorder that matches late still gets the reference.
-REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+REFERENCE_TOPIC = TOPICS["reference"]
+KICK_TOPIC = TOPICS["kick"]
 PARAM_FILES = ("sphere_controller.yaml", "sphere_actuator.yaml")
 SPECS = (
     ParamSpec("reference", "float[]", "initial constant reference normal (3,), plant frame",
@@ -73,6 +72,7 @@ SPECS = (
               default=0.1),
     ParamSpec("executor", "str", "rclpy executor", choices=("events", "default"),
               default="events"),
+    *PROCESS_SPECS,
 )
 
 
@@ -109,8 +109,8 @@ class SphereControllerNode(Node):
         self.pub_program = self.create_publisher(PulseProgram, TOPICS["pulse_cmd"], QOS)
         self.pub_answer = self.create_publisher(BeamVoltageCommand, TOPICS["beam_cmd"], QOS)
         self.pub_kick = self.create_publisher(SphereKick, KICK_TOPIC, QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QOS)
-        self.create_subscription(Vector3Stamped, TOPICS["normal"], self.on_normal, QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
+        self.create_subscription(Vector3Stamped, TOPICS["normal"], self.on_normal, LOOP_QOS)
         self.create_subscription(SphereReference, REFERENCE_TOPIC, self.on_reference, REFERENCE_QOS)
         self.create_service(SaveControllerState, "~/save_state", self.on_save)
         self.create_service(Trigger, "~/reset_state", self.on_reset)

@@ -9,7 +9,6 @@ lock-step handshake and the diagnostics are those of the magnetic plant
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from geometry_msgs.msg import Vector3, Vector3Stamped
@@ -20,23 +19,18 @@ from std_srvs.srv import Trigger
 from kickcatch_ros.magnetic.plant import PLANT_SPECS
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
-from kickcatch_ros.ros.plant_base import QOS, SampledPlantNode
+from kickcatch_ros.contract import SPHERE as TOPICS
+from kickcatch_ros.ros.plant_base import SampledPlantNode
+from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.settings import validated
 from kickcatch_ros.sphere.params import SPHERE_SPECS
 from kickcatch_ros.sphere.params import from_flat as sphere_from_flat
 from kickcatch_ros.sphere.plant import SPHERE_PLANT_SPECS, SpherePlant, SpherePlantSettings
 
-TOPICS = {
-    "normal": "sphere/normal",
-    "truth": "sphere/ground_truth",
-    "beam_cmd": "sphere/cmd/beam_voltage",
-    "pulse_cmd": "sphere/cmd/pulse_program",
-    "reset": "sphere/reset",
-}
 PARAM_FILES = ("plant_simulator.yaml", "sphere_actuator.yaml")
 _NODE = {"actuator", "clock_mode", "lockstep.handshake_timeout_s",
          "lockstep.wait_for_first_command", "publish_ground_truth", "diagnostics_period_s",
-         "executor"}
+         "executor", "cpu_core", "command_delay_samples"}
 NODE_SPECS = tuple(s for s in PLANT_SPECS if s.name in _NODE)
 
 
@@ -58,6 +52,8 @@ def _unique(specs):
 
 
 class SpherePlantSimulator(SampledPlantNode):
+    command_name = "beam command"
+
     def __init__(self, **node_kwargs):
         super().__init__("plant_simulator", **node_kwargs)
         defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
@@ -80,17 +76,13 @@ class SpherePlantSimulator(SampledPlantNode):
 
     # ------------------------------------------------------------- commands
     def on_beam_cmd(self, msg: BeamVoltageCommand) -> None:
-        self._events += 1
-        age = self.command_age(from_msg_time(msg.header.stamp))
-        if age == -math.inf:
-            self.plant.stats.rejected_stale += 1
-            reason = "stamped in the future of the plant clock"
-        else:
-            reason = self.plant.command_voltages(list(msg.voltage), age)
-        if reason is None:
-            self.answered()
-        else:
-            self.get_logger().warn(f"beam command rejected: {reason}", throttle_duration_sec=1.0)
+        self.on_command(from_msg_time(msg.header.stamp), list(msg.voltage))
+
+    def check_command(self, voltage, age: float):
+        return self.plant.check_voltages(voltage, age)
+
+    def apply_checked(self, u) -> None:
+        self.plant.apply_voltages(u)
 
     def on_pulses(self, msg: PulseProgram) -> None:
         self._events += 1
@@ -109,15 +101,16 @@ class SpherePlantSimulator(SampledPlantNode):
 
     # -------------------------------------------------------------- samples
     def publish_sample(self) -> None:
-        meas, truth = self.plant.measure(), self.plant.truth()
-        if not (np.all(np.isfinite(meas.normal)) and np.all(np.isfinite(truth.x))):
+        meas = self.plant.measure()
+        if not (np.all(np.isfinite(meas.normal)) and self.plant.state_is_finite()):
             self.plant._hold_safe("non-finite measurement")
             return
         stamp = to_msg_time(self.stamp_ns())
         self._last_normal = meas.normal
         self.publish_clock_and_diagnostics(stamp)
         self._publish_normal(stamp)
-        if self.pub_truth is not None:
+        if self.truth_subscribed:
+            truth = self.plant.truth()
             st = SphereState(normal=Vector3(x=float(truth.normal[0]), y=float(truth.normal[1]),
                                             z=float(truth.normal[2])),
                              angles=truth.angles.tolist(), beam_voltage=truth.voltage.tolist(),

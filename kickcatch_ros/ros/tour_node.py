@@ -23,9 +23,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from kickcatch_ros.magnetic.report import tour_table
-from kickcatch_ros.ros.controller_node import ACTION
 from kickcatch_ros.ros.convert import from_msg_time
-from kickcatch_ros.ros.plant_node import TOPICS
+from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
@@ -39,6 +38,9 @@ SPECS = (
               1e-3, default=2e-5),
     ParamSpec("dwell_s", "float", "s plant time to watch the coils off at rest after each move",
               0.0, 10.0, default=0.02),
+    ParamSpec("switch_off_delay_s", "float", "s plant time from the switch-off to the start of "
+              "that watch (real time: the command delay, a few samples)", 0.0, 1.0,
+              default=0.0025),
     ParamSpec("out_dir", "str", "directory for plots and summary ('' = none)", default=""),
     ParamSpec("timeout_s", "float", "s wall for one move", 1.0, 3600.0, default=300.0),
 )
@@ -49,7 +51,7 @@ class Tour(Node):
         super().__init__("tour", **kwargs)
         from kickcatch_ros.ros.params import declare
         self.p = declare(self, SPECS, {})
-        self.client = ActionClient(self, MoveTo, ACTION)
+        self.client = ActionClient(self, MoveTo, TOPICS["move_to"])
         self.t, self.z, self.ti, self.i = [], [], [], []
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_pos, DEEP)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_cur, DEEP)
@@ -74,20 +76,21 @@ class Tour(Node):
         return None if res.result() is None else res.result().result
 
     def dwell(self, ex, t_off: float, seconds: float) -> float:
-        """Max |i| (A) measured from one sample after the switch-off at ``t_off`` (s, plant
-        time) for ``seconds``; waits until those samples have arrived."""
+        """Max |i| (A) measured from ``switch_off_delay_s`` after the switch-off at ``t_off``
+        (s, plant time) for ``seconds``; waits until those samples have arrived."""
+        t0 = t_off + self.p["switch_off_delay_s"]
         end = time.monotonic() + 60.0
-        while rclpy.ok() and (not self.ti or self.ti[-1] < t_off + seconds) \
+        while rclpy.ok() and (not self.ti or self.ti[-1] < t0 + seconds) \
                 and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.1)
         ti, i = np.asarray(self.ti), np.asarray(self.i).reshape(len(self.ti), -1)
-        tail = i[(ti > t_off + 1e-4) & (ti <= t_off + seconds)]
+        tail = i[(ti > t0 + 1e-4) & (ti <= t0 + seconds)]
         return float(np.max(np.abs(tail))) if tail.size else math.nan
 
 
 def run(node: Tour, ex) -> tuple[list[dict], bool]:
     if not node.client.wait_for_server(timeout_sec=60.0):
-        raise RuntimeError(f"no MoveTo action server at {ACTION}")
+        raise RuntimeError(f"no MoveTo action server at {TOPICS['move_to']}")
     # let the controller's observer see the plant first (it starts moves from a resting position)
     end = time.monotonic() + 60.0
     while len(node.t) < 50 and time.monotonic() < end:

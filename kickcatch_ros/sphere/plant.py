@@ -610,27 +610,38 @@ class SpherePlant:
         ``age_s``: how old its stamp is (s, plant clock). Values outside
         [0, max_voltage_v] are saturated and counted, not rejected.
         """
+        u, reason = self.check_voltages(voltage, age_s)
+        if reason is None:
+            self.apply_voltages(u)
+        return reason
+
+    def check_voltages(self, voltage: Any, age_s: float) -> tuple[np.ndarray | None, str | None]:
+        """Validate a setpoint on arrival: (saturated (4,) V, None) or (None, reason);
+        rejections and saturations are counted here, :meth:`apply_voltages` applies it."""
         u = np.asarray(voltage, dtype=float).ravel()
         if u.shape != (N_BEAMS,):
             self.stats.rejected_length += 1
-            return f"expected {N_BEAMS} voltages, got {u.size}"
+            return None, f"expected {N_BEAMS} voltages, got {u.size}"
         if not np.all(np.isfinite(u)):
             self.stats.rejected_nonfinite += 1
-            return "non-finite voltage"
+            return None, "non-finite voltage"
         if not math.isfinite(age_s) or age_s > self.settings[_P + "stale_command_s"]:
             self.stats.rejected_stale += 1
-            return f"stale command ({age_s * 1e3:.3f} ms old)"
+            return None, f"stale command ({age_s * 1e3:.3f} ms old)"
         clipped = np.clip(u, 0.0, self.u_max)
         if self.fidelity == "discrete" and np.any(clipped > 0.0):
             self.stats.rejected_not_primitive += 1
-            return ("discrete fidelity: non-zero streamed voltages are not a primitive; "
-                    "send a pulse program")
+            return None, ("discrete fidelity: non-zero streamed voltages are not a primitive; "
+                          "send a pulse program")
         if np.any(clipped != u):
             self.stats.saturated += 1
-        self.u_cmd = clipped
+        return clipped, None
+
+    def apply_voltages(self, u: np.ndarray) -> None:
+        """Hold checked setpoints ``u`` (4,) V from now on; feeds the watchdog."""
+        self.u_cmd = u
         self._note_command()
         self.stats.accepted += 1
-        return None
 
     def note_lost_command(self) -> None:
         """A lock-step handshake timed out: the held command stays, the loss counts."""
@@ -693,6 +704,11 @@ class SpherePlant:
         self._note_command()
         st.programs_accepted += 1
         return None
+
+    def state_is_finite(self) -> bool:
+        """True while the model state (full: x, discrete: the normal) is finite."""
+        state = self.x if self.fidelity == "full" else self.n
+        return bool(np.all(np.isfinite(state)))
 
     def _note_command(self) -> None:
         self.last_cmd_t = self.t
