@@ -49,6 +49,8 @@ test: setup
 	  if [ $$rc -eq 5 ]; then echo "error: [test] pytest collected no tests"; exit 1; fi; exit $$rc
 
 bench: setup
+	@$(PY) -m pip install --quiet --disable-pip-version-check -e ".[bench]" 2>&1 \
+	  | { grep -v 'is ignored: it is neither a file nor a directory' || true; }
 	@$(PY) bench/run_all.py
 
 clean:

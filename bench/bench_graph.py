@@ -1,31 +1,23 @@
-"""The magnetic graph: real-time factor of one tour, and controller-loop jitter.
+"""The magnetic graph: real-time factor of one tour, in-process against lock-step.
 
-Measured side by side in one run:
+Measured side by side in one run: the same tour (rest -> 2.5 mm with a kick -> 5 mm ->
+2.5 mm -> rest, trajectories from one library planned beforehand) in-process (plant +
+controller core in one Python process) against lock-step across processes (plant_simulator,
+magnetic_controller and tour over Fast DDS). Planning is excluded from both. The real-time
+loop (2 kHz, wall clock) is measured by bench/bench_realtime.py.
 
-1. Real-time factor of the same tour (rest -> 2.5 mm with a kick -> 5 mm -> 2.5 mm -> rest,
-   trajectories from one library planned beforehand): in-process (plant + controller core in
-   one Python process) against lock-step across processes (plant_simulator,
-   magnetic_controller and tour over Fast DDS). Planning is excluded from both.
-2. Wall-clock jitter of the controller loop at the default rate (2 kHz) in real-time mode, for
-   the default executor and rclpy.experimental.EventsExecutor, and with the recorder running
-   (recording every topic) beside the events executor: a probe records when each coil
-   command arrives; the period error is its deviation from 0.5 ms, a missed deadline a command
-   later than 1.5 periods after the previous one.
-
-    .venv/bin/python bench/bench_graph.py [--json] [--seconds 3]
+    .venv/bin/python bench/bench_graph.py [--json]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
+
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from kickcatch_ros.launch import Graph, node_args, start_graph
 from kickcatch_ros.magnetic.closed_loop import run_transition
@@ -80,52 +72,6 @@ def through_graph(lib_path: Path) -> dict:
     return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall, "success": doc["success"]}
 
 
-def jitter(executor: str, seconds: float, record: bool = False) -> dict:
-    """Arrival times of the controller's commands in real time, seen by a probe process."""
-    import rclpy
-    from kickcatch_interfaces.msg import CoilVoltageCommand
-    from rclpy.experimental import EventsExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-    env = isolated_env()
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "AMENT_PREFIX_PATH",
-                                           "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    arrivals: list[float] = []
-    node = rclpy.create_node("jitter_probe", context=ctx)
-    node.create_subscription(CoilVoltageCommand, "magnetic/cmd/coil_voltage",
-                             lambda m: arrivals.append(time.perf_counter()),
-                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    ex = EventsExecutor(context=ctx)
-    ex.add_node(node)
-    with Graph(env, echo=False) as g, tempfile.TemporaryDirectory() as bagdir:
-        if record:
-            g.start("recorder", "recorder", ["--ros-args", "-p", f"output:={bagdir}/bag"])
-        g.start("plant", "plant_simulator", node_args(
-            "magnetic", "plant_simulator.yaml", env, overrides=["clock_mode:=realtime"]))
-        g.start("controller", "magnetic_controller", node_args(
-            "magnetic", "magnetic_controller.yaml", env, overrides=[f"executor:={executor}"]))
-        end = time.perf_counter() + 60.0
-        while len(arrivals) < 200 and time.perf_counter() < end:   # start-up and warm-up
-            ex.spin_once(timeout_sec=0.05)
-        arrivals.clear()
-        end = time.perf_counter() + seconds
-        while time.perf_counter() < end:
-            ex.spin_once(timeout_sec=0.05)
-    ex.shutdown()
-    ctx.shutdown()
-    period = np.diff(arrivals)
-    dt = 5e-4
-    if period.size < 2:
-        return {"commands_per_s": len(arrivals) / seconds, "p50_period_error_us": math.nan,
-                "p99_period_error_us": math.nan, "missed_deadlines": 0, "samples": 0}
-    err = np.abs(period - dt) * 1e6
-    return {"commands_per_s": len(arrivals) / seconds, "p50_period_error_us": float(np.percentile(err, 50)),
-            "p99_period_error_us": float(np.percentile(err, 99)),
-            "missed_deadlines": int(np.sum(period > 1.5 * dt)), "samples": int(period.size)}
-
-
 def _same(a, b) -> bool:
     return a == b if isinstance(a, str) or isinstance(b, str) else abs(a - b) < 1e-6
 
@@ -133,25 +79,18 @@ def _same(a, b) -> bool:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--seconds", type=float, default=3.0, help="jitter window per executor, s")
     ap.add_argument("--library", default="out/bench/library_setup1.npz")
     args = ap.parse_args()
     lib_path = Path(args.library).resolve()
     lib_path.parent.mkdir(parents=True, exist_ok=True)
     lib = library(lib_path)
     rtf = {"in_process": in_process(lib), "lockstep_graph": through_graph(lib_path)}
-    jit = {ex: jitter(ex, args.seconds) for ex in ("default", "events")}
-    jit["events, recorder running"] = jitter("events", args.seconds, record=True)
     print("tour (4 transitions, plans from the library)   plant s   wall s      RTF")
     for k, r in rtf.items():
         print(f"  {k:<44}{r['plant_s']:8.3f} {r['wall_s']:8.2f} {r['rtf']:8.3f}")
     print(f"  in-process / lock-step graph: {rtf['in_process']['rtf'] / rtf['lockstep_graph']['rtf']:.1f}x")
-    print("controller loop, real time, 2 kHz     cmds/s   p50 |err| us  p99 |err| us  missed")
-    for k, r in jit.items():
-        print(f"  {k:<36}{r['commands_per_s']:7.0f} {r['p50_period_error_us']:13.0f} "
-              f"{r['p99_period_error_us']:13.0f} {r['missed_deadlines']:7d}/{r['samples']}")
     if args.json:
-        print(json.dumps({"rtf": rtf, "jitter": jit}))
+        print(json.dumps({"rtf": rtf}))
     return 0
 
 

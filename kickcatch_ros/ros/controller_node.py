@@ -46,7 +46,7 @@ from kickcatch_ros import contract
 from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros.qos import GOAL as GOAL_QOS
-from kickcatch_ros.ros.qos import LOOP as LOOP_QOS
+from kickcatch_ros.ros.qos import sensor_subscription
 from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
 from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
@@ -150,8 +150,9 @@ class MagneticControllerNode(Node):
         self.pub_cmd = self.create_publisher(CoilVoltageCommand, TOPICS["coil_cmd"], QOS)
         self.pub_kick = self.create_publisher(PiezoKickCommand, TOPICS["kick_cmd"], QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
-        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, LOOP_QOS)
-        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, LOOP_QOS)
+        loop_qos = sensor_subscription(self.sim_time)
+        self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, loop_qos)
+        self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, loop_qos)
         self.create_subscription(MoveGoal, GOAL_TOPIC, self.on_goal_msg, GOAL_QOS)
         self._goal_msgs: list[MoveGoal] = []
         self.plan_client = self.create_client(PlanTrajectory, PLAN_SERVICE)

@@ -17,5 +17,12 @@ def profile(spec: contract.QosSpec) -> QoSProfile:
 
 STREAM = profile(contract.STREAM_QOS)
 LOOP = profile(contract.LOOP_QOS)
+
+
+def sensor_subscription(sim_time: bool) -> QoSProfile:
+    """A control loop's sensor subscription: keep last 1 in real time (the newest sample
+    only), the writers' depth under sim time (lock-step: every sample is a handshake, and
+    after a lost one the controller still answers each sample in order, as a replay does)."""
+    return STREAM if sim_time else LOOP
 GOAL = profile(contract.GOAL_QOS)
 REFERENCE = profile(contract.REFERENCE_QOS)

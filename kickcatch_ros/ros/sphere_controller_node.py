@@ -42,7 +42,7 @@ from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
 from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import SPHERE as TOPICS
-from kickcatch_ros.ros.qos import LOOP as LOOP_QOS
+from kickcatch_ros.ros.qos import sensor_subscription
 from kickcatch_ros.ros.qos import REFERENCE as REFERENCE_QOS
 from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
@@ -110,7 +110,8 @@ class SphereControllerNode(Node):
         self.pub_answer = self.create_publisher(BeamVoltageCommand, TOPICS["beam_cmd"], QOS)
         self.pub_kick = self.create_publisher(SphereKick, KICK_TOPIC, QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
-        self.create_subscription(Vector3Stamped, TOPICS["normal"], self.on_normal, LOOP_QOS)
+        self.create_subscription(Vector3Stamped, TOPICS["normal"], self.on_normal,
+                                 sensor_subscription(self.get_parameter("use_sim_time").value))
         self.create_subscription(SphereReference, REFERENCE_TOPIC, self.on_reference, REFERENCE_QOS)
         self.create_service(SaveControllerState, "~/save_state", self.on_save)
         self.create_service(Trigger, "~/reset_state", self.on_reset)
