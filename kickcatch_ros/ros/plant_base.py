@@ -27,6 +27,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -188,6 +189,15 @@ class SampledPlantNode(Node):
 
     pub_truth = None
     truth_subscribed = False    # ground truth is published only while someone subscribes
+
+    def create_truth_publisher(self, msg_type, topic: str):
+        """The ground-truth publisher; a subscriber's (un)matching switches publication on
+        (off) at once, and every diagnostics period double-checks the count."""
+        def matched(info) -> None:
+            self.truth_subscribed = info.current_count > 0
+
+        return self.create_publisher(msg_type, topic, QOS,
+                                     event_callbacks=PublisherEventCallbacks(matched=matched))
 
     def refresh_truth_subscribed(self) -> None:
         """Look up (once per diagnostics period) whether anyone subscribes to the truth."""

@@ -56,7 +56,7 @@ class PlantSimulator(SampledPlantNode):
         self._pos_msg, self._cur_msg = ProofMassPosition(), CoilCurrents()
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
         self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
-        self.pub_truth = (self.create_publisher(MagneticState, TOPICS["truth"], QOS)
+        self.pub_truth = (self.create_truth_publisher(MagneticState, TOPICS["truth"])
                           if self.settings["publish_ground_truth"] else None)
         self.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], self.on_coil_cmd, QOS)
         self.create_subscription(PiezoKickCommand, TOPICS["kick_cmd"], self.on_kick_cmd, QOS)

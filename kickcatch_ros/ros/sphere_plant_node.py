@@ -66,7 +66,7 @@ class SpherePlantSimulator(SampledPlantNode):
         self.setup_sampling()
         self._last_normal = np.array([0.0, 0.0, 1.0])
         self.pub_normal = self.create_publisher(Vector3Stamped, TOPICS["normal"], QOS)
-        self.pub_truth = (self.create_publisher(SphereState, TOPICS["truth"], QOS)
+        self.pub_truth = (self.create_truth_publisher(SphereState, TOPICS["truth"])
                           if self.settings["publish_ground_truth"] else None)
         self.create_subscription(BeamVoltageCommand, TOPICS["beam_cmd"], self.on_beam_cmd, QOS)
         self.create_subscription(PulseProgram, TOPICS["pulse_cmd"], self.on_pulses, QOS)
