@@ -42,6 +42,12 @@ def timing(resp):
     return {kv.key: kv.value for kv in st[-1].values} if st else {}
 
 
+def lag(resp) -> int:
+    """Wall clock minus the newest received sample's stamp, ns (this test process may work
+    off a backlog for a moment: callers wait for it to drop)."""
+    return time.time_ns() - from_msg_time(resp.pos[-1].header.stamp)
+
+
 def counters(resp):
     st = resp.statuses("plant_simulator: commands")
     return {kv.key: kv.value for kv in st[-1].values} if st else {}
@@ -65,8 +71,7 @@ def test_realtime_plant_at_the_defaults_keeps_wall_time_and_obeys_commands(ros_c
             assert wait_until(lambda: int(counters(resp).get("accepted", "0")) > 500, 10.0)
             # stamps are the samples' true times: the newest is never far behind the wall
             # clock (the old tick counter fell 0.6 s behind per second under this load)
-            lag = time.time_ns() - from_msg_time(resp.pos[-1].header.stamp)
-            assert 0 <= lag < 50e6, lag
+            assert wait_until(lambda: 0 <= lag(resp) < 50e6, 10.0), lag(resp)
             t = timing(resp)
             assert int(t["published"]) > 0 and "overruns" in t and "command_age_p99_ms" in t
 
@@ -93,8 +98,7 @@ def test_realtime_plant_at_the_defaults_keeps_wall_time_and_obeys_commands(ros_c
             time.sleep(0.3)
             os.kill(plant.proc.pid, signal.SIGCONT)
             assert wait_until(lambda: int(timing(resp)["overruns"]) >= over0 + 500, 10.0)
-            lag = time.time_ns() - from_msg_time(resp.pos[-1].header.stamp)
-            assert 0 <= lag < 50e6, lag
+            assert wait_until(lambda: 0 <= lag(resp) < 50e6, 10.0), lag(resp)
 
             # silence: the watchdog zeroes the coils within cmd_timeout_s and reports ERROR
             resp.answer = False
