@@ -165,7 +165,7 @@ def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrid
 
 def realtime_cores(node_name: str) -> tuple[str, ...]:
     """Default pinning of a real-time graph: plant on core 0, its controller on core 1
-    (on two cores this lifted the commands the plant applies from 80 % to 90 %, bench/);
+    (on two cores this lifted the samples answered from 81 % to 93 %, bench/bench_realtime.py);
     a ``-p cpu_core:=...`` override wins."""
     if (os.cpu_count() or 1) < 2:
         return ()

@@ -140,6 +140,9 @@ def _record_once(tmp, controller, recorders, kill, stop_signal) -> dict:
                 out["killed_at"] = f"split {target}"
             time.sleep(0.005)
         assert cmd.proc.returncode == 0, cmd.lines[-10:]
+        # the controller's last command may still be on its way to the recorders (the
+        # lock-step plant now waits for a next command that never comes: nothing else moves)
+        time.sleep(0.5)
         if kill and recs[kill].proc.poll() is None:
             os.killpg(recs[kill].proc.pid, signal.SIGKILL)
             out["killed_at"] = "end of run"

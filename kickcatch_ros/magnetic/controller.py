@@ -709,9 +709,9 @@ class MagneticController:
     def step(self, t: float, position: float, currents) -> ControlOutput:
         """One sample: measured position (m) and currents (n,) A at time t (s).
 
-        Returns the coil voltages to hold over [t, t + dt) (``command_delay`` 0) or
-        over [t + dt, t + 2 dt) (``command_delay`` 1; then the sequencer, the reference
-        and a kick request are at t + dt). A missing (None), non-finite or misshaped
+        Returns the coil voltages to hold over [t + d dt, t + (d + 1) dt), d =
+        ``command_delay`` (0: over [t, t + dt)); the sequencer, the reference and a
+        kick request are then at t + d dt. A missing (None), non-finite or misshaped
         measurement gives zero voltages (mode unchanged).
         """
         position, i_meas = self._measurement(position, currents)

@@ -190,8 +190,9 @@ class MagneticControllerNode(Node):
     def _try_step(self) -> None:
         """Control once both halves of one sample are in, and only once per stamp.
 
-        Only the newest sample is answered (keep-last 1 subscriptions); samples that
-        never arrived are counted and predicted over with the held command. Stamps
+        In real time only the newest sample is answered (keep-last 1 subscriptions);
+        samples that never arrived are counted and predicted over with the commands the
+        plant applied. Stamps
         that go backwards mean a restarted plant: the controller starts afresh.
         """
         if self._pos is None or self._cur is None or self._pos[0] != self._cur[0]:
@@ -254,7 +255,8 @@ class MagneticControllerNode(Node):
         self._goal_msgs.clear()
         if self.move is not None and not self.move.done.done():
             self.move.done.set_result(reason)
-        self.move = None if self.move is None or self.move.handle is None else self.move
+        if self.move is not None and self.move.handle is None:
+            self.move = None   # a topic goal: nobody awaits its result (execute() clears its own)
 
     def on_goal_msg(self, msg: MoveGoal) -> None:
         due = from_msg_time(msg.start_time)

@@ -43,9 +43,6 @@ def prepare_process(node: Node) -> None:
             raise SettingsError(f"parameter 'cpu_core' is {core}: cannot pin to it ({exc}); "
                                 f"this machine has cores 0..{(os.cpu_count() or 1) - 1}") from exc
     _fine_timer_slack()
-    if os.environ.get("KC_FIFO"):
-        for tid in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(int(os.environ["KC_FIFO"])))
     gc.collect()
     gc.freeze()
 
@@ -53,8 +50,6 @@ def prepare_process(node: Node) -> None:
 def _fine_timer_slack() -> None:
     """Timed waits of this thread (and of threads it creates later, such as the events
     executor's timer thread) wake within 1 us instead of Linux's default 50 us slack."""
-    if not os.environ.get("KC_SLACK", "1") == "1":
-        return
     try:
         import ctypes
         ctypes.CDLL(None, use_errno=True).prctl(29, ctypes.c_ulong(1000), 0, 0, 0)  # PR_SET_TIMERSLACK

@@ -9,7 +9,6 @@ lock-step handshake and the diagnostics are those of the magnetic plant
 """
 from __future__ import annotations
 
-
 import numpy as np
 from geometry_msgs.msg import Vector3, Vector3Stamped
 from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereState
