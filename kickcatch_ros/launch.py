@@ -144,6 +144,7 @@ GRAPHS = {
                 ("actuator:=sphere",)),
                ("sphere_controller", "sphere_controller", "sphere_controller.yaml")],
 }
+BACKGROUND = {"trajectory_planner"}   # nodes started at a lower priority in real time
 SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml", "sphere": "sphere_actuator.yaml"}
 
 
@@ -181,7 +182,10 @@ def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrid
         ov = [*(fixed[0] if fixed else ()), *pinned, *overrides]
         ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
                   else f"use_sim_time:={'true' if lockstep else 'false'}")
-        graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov))
+        # IPOPT is no real-time work: in real time it yields the cores to plant and controller
+        background = ["nice", "-n", "10"] if not lockstep and node_name in BACKGROUND else None
+        graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov),
+                    prefix=background)
 
 
 def run_until_signal(graph: Graph) -> int:
