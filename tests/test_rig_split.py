@@ -24,7 +24,9 @@ pytestmark = pytest.mark.ros
 RIG_IP, CTL_IP = "198.18.0.1", "198.18.0.2"
 COIL, POS = "/magnetic/cmd/coil_voltage", "/magnetic/position"
 SEND_GOAL = str(Path(__file__).with_name("send_goal.py"))
-GOAL_AT_S = 1.0
+# plant time of the move: late enough that the goal sender, started after the controller, is
+# discovered before it (up to ~2 s of wall time here; the lock-step graph runs at RTF ~0.5)
+GOAL_AT_S = 4.0
 
 
 def _ip(*args):
@@ -94,10 +96,12 @@ def lockstep_run(bag_dir, library_file, hosts=None) -> Bag:
                                   env=env_ctl or dict(os.environ), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, start_new_session=True)
         try:
-            end = time.monotonic() + 180.0
+            end = time.monotonic() + 240.0
             while not has_lines(ctl_node, "from the goal topic") and time.monotonic() < end:
                 time.sleep(0.1)
             assert has_lines(ctl_node, "from the goal topic"), ctl_node.lines[-10:]
+            # on time: a goal that arrived after its start_time would start later
+            assert not has_lines(ctl_node, "goal topic:"), ctl_node.lines[-10:]
             time.sleep(4.0)   # > 0.1 s of plant time at the lock-step graph's RTF
         finally:
             os.killpg(sender.pid, signal.SIGTERM)
