@@ -521,3 +521,19 @@ def test_sim_time_recorder_keeps_latched_messages_from_before_the_first_clock(
     got = [(m.log_time_ns, bag.decode(m).data) for m in bag.messages(["/latched_input"])]
     assert got == [(1_000_000_000, 3)]
     assert summary["skipped_before_clock"] == {"/plain_input": 1}
+
+
+def test_lockstep_groups_find_samples_the_recorder_cut():
+    """Grouping by sample time, and the per-sample topics a complete group holds."""
+    from collections import namedtuple
+
+    from kickcatch_ros.ros.replayer_node import sample_groups, stream_topics
+    Msg = namedtuple("Msg", "topic stamp log_time_ns")
+    msgs = [Msg(t, k, 10 * k + i) for k in range(4) for i, t in enumerate(("/clock", "/p", "/c"))]
+    msgs += [Msg("/goal", 1, 99), Msg("/clock", 4, 40)]   # a latched goal; sample 4 cut short
+    groups = sample_groups(msgs, lambda m: m.stamp)
+    assert [t for t, _ in groups] == [0, 1, 2, 3, 4]
+    assert [m.topic for m in groups[1][1]] == ["/clock", "/p", "/c", "/goal"]  # recorded order
+    per_sample = stream_topics(groups, latched={"/goal"})
+    assert per_sample == {"/clock", "/p", "/c"}
+    assert [t for t, ms in groups if per_sample - {m.topic for m in ms}] == [4]

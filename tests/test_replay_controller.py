@@ -112,10 +112,14 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
     for data in got[COIL]:
         replayed.setdefault(header_stamp_ns(data), data)
     assert summary["lost_handshakes"] == 0, ({k: summary.get(k) for k in (
-        "lost_handshakes", "lost_stamps_ns", "first_sample_offered_again", "wall_s")},
+        "lost_handshakes", "lost_stamps_ns", "incomplete_stamps_ns", "first_sample_offered_again",
+        "wall_s")},
         replay_ctl_lines[-6:])
+    # the recorder stopped by SIGINT may have cut the last sample: it alone may be incomplete
+    incomplete = summary["incomplete_stamps_ns"]
+    assert incomplete in ([], [max(max(by_stamp(bag, t)) for t in SENSORS[:3])]), summary
     first = min(replayed)   # the subscriber may meet the new controller after its first answers
-    compared = [s for s in want if s >= first]
+    compared = [s for s in want if s >= first and s not in incomplete]
     assert len(compared) > 0.9 * len(want)
     for stamp in compared:                              # bit for bit
         assert replayed.get(stamp) == want[stamp], (stamp, replay_ctl_lines[-6:], summary)

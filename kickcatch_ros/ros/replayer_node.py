@@ -18,6 +18,8 @@ Timing modes:
   replayer waits until a message on ``lockstep_topic`` stamped t_k or later
   arrives (the plant's handshake) or ``lockstep_timeout_s`` passes (a lost
   handshake; once nobody publishes on that topic any more, it stops waiting).
+  A sample that lacks one of the per-sample topics (the recorder was stopped
+  mid-sample, or missed a message) is played without waiting: nobody answers it.
   Until the first sample is answered it is published again every 0.5 s, as
   the plant offers its sample 0 again to late joiners. A
   controller under test then sees exactly the recorded inputs in the
@@ -77,6 +79,28 @@ def header_stamp_ns(data: bytes) -> int:
     """header.stamp of a serialized message whose first field is a std_msgs/Header."""
     sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
     return sec * 1_000_000_000 + nsec
+
+
+def sample_groups(messages, sample_ns) -> list[tuple[int, list]]:
+    """[(t_k ns, [messages of sample k in recorded order])], ordered by sample time."""
+    ordered = sorted(((sample_ns(m), i, m) for i, m in enumerate(messages)),
+                     key=lambda item: item[:2])
+    groups: list[tuple[int, list]] = []
+    for t_k, _, msg in ordered:
+        if groups and groups[-1][0] == t_k:
+            groups[-1][1].append(msg)
+        else:
+            groups.append((t_k, [msg]))
+    return groups
+
+
+def stream_topics(groups: list[tuple[int, list]], latched: set[str]) -> set[str]:
+    """Topics published once per sample: in at least half of the groups, not latched."""
+    counts: dict[str, int] = {}
+    for _, msgs in groups:
+        for topic in {m.topic for m in msgs}:
+            counts[topic] = counts.get(topic, 0) + 1
+    return {t for t, n in counts.items() if 2 * n >= len(groups) and t not in latched}
 
 
 class Timeline:
@@ -157,6 +181,7 @@ class Replayer(Node):
         self.lost_handshakes = 0
         self.lost_stamps: list[int] = []   # ns, sample times whose answer never came
         self.offered_again = 0             # times the first sample was published again
+        self.incomplete: list[int] = []    # ns, lock-step samples with a stream topic missing
         self.unanswered = 0
         self._answered_ns = -1
         self._answer = threading.Condition()
@@ -250,47 +275,63 @@ class Replayer(Node):
         """Publish the selected messages; return the summary."""
         self.wait_for_subscribers()
         wall0 = time.monotonic()
-        lockstep = bool(self.p["lockstep_topic"])
-        messages = self.bag.messages(self.selected)
-        if lockstep:
-            sample_ns = self._sample_time()
-            messages = sorted(((sample_ns(m), m) for m in messages), key=lambda p: p[0])
-        group_ns = None
-        first_group: list | None = []     # lock-step: sample 0's messages, offered again
         clock = threading.Thread(target=self._clock_loop, daemon=True) if self.clock_pub else None
-        first = True
-        for item in messages:
-            t_k, msg = item if lockstep else (None, item)
-            if first:
-                self.timeline.start(msg.log_time_ns)
-                if clock:
-                    clock.start()
-                first = False
-            if lockstep:
-                if group_ns is not None and t_k != group_ns:
-                    self._handshake(group_ns, first_group)
-                    first_group = None
-                self.timeline.resumed.wait()
-                group_ns = t_k
-                if first_group is not None and msg.topic not in self.latched:
-                    first_group.append(msg)   # a late subscriber gets latched ones anyway
-            else:
-                self.timeline.wait_for(msg.log_time_ns)
-            if not rclpy.ok(context=self.context):
-                break
-            self.pubs[msg.topic].publish(msg.data)
-            self.published[msg.topic] += 1
-        if lockstep and group_ns is not None:
-            self._handshake(group_ns, first_group)
+        if self.p["lockstep_topic"]:
+            self._play_lockstep(clock)
+        else:
+            self._play_timed(clock)
         for pub in self.pubs.values():
             pub.wait_for_all_acked(Duration(seconds=2.0))
         self._done = True
         return {"bag": str(self.bag.path), "published": self.published,
                 "message_count": sum(self.published.values()),
                 "lost_handshakes": self.lost_handshakes, "lost_stamps_ns": self.lost_stamps[:20],
+                "incomplete_samples": len(self.incomplete),
+                "incomplete_stamps_ns": self.incomplete[:20],
                 "first_sample_offered_again": self.offered_again, "unanswered": self.unanswered,
                 "wall_s": time.monotonic() - wall0, "rate": self.p["rate"],
-                "mode": "lockstep" if lockstep else "timed"}
+                "mode": "lockstep" if self.p["lockstep_topic"] else "timed"}
+
+    def _publish(self, msg) -> None:
+        self.pubs[msg.topic].publish(msg.data)
+        self.published[msg.topic] += 1
+
+    def _play_timed(self, clock) -> None:
+        for i, msg in enumerate(self.bag.messages(self.selected)):
+            if i == 0:
+                self.timeline.start(msg.log_time_ns)
+                if clock:
+                    clock.start()
+            self.timeline.wait_for(msg.log_time_ns)
+            if not rclpy.ok(context=self.context):
+                return
+            self._publish(msg)
+
+    def _play_lockstep(self, clock) -> None:
+        """One group per sample time; wait for the answer to each complete group."""
+        groups = sample_groups(self.bag.messages(self.selected), self._sample_time())
+        per_sample = stream_topics(groups, self.latched)
+        for i, (t_k, msgs) in enumerate(groups):
+            if i == 0:
+                self.timeline.start(msgs[0].log_time_ns)
+                if clock:
+                    clock.start()
+            self.timeline.resumed.wait()
+            if not rclpy.ok(context=self.context):
+                return
+            for msg in msgs:
+                self._publish(msg)
+            missing = per_sample - {m.topic for m in msgs}
+            if missing:
+                # the recorder missed part of this sample (stopped mid-sample, or starved):
+                # nobody will answer it, so do not wait; report it
+                self.incomplete.append(t_k)
+                self.get_logger().warn(f"sample at {t_k * 1e-9:.6f} s lacks {sorted(missing)} "
+                                       "in the bag: played without a handshake",
+                                       throttle_duration_sec=1.0)
+                continue
+            again = [m for m in msgs if m.topic not in self.latched] if i == 0 else None
+            self._handshake(t_k, again)
 
     def _handshake(self, group_ns: int, offer_again: list | None = None) -> None:
         """Wait for the answer to the sample at ``group_ns``; none once the answerer left.
