@@ -71,12 +71,21 @@ class Spinner:
     def __init__(self, executor):
         self.executor = executor
         self._stop = threading.Event()
+        self.lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self):
         while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.01)
+            with self.lock:
+                self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, fn, *args, **kwargs):
+        """``fn(*args)`` between two spins: rclpy's ActionClient registers a request after
+        sending it, so an answer handled in the spinning thread meanwhile is dropped
+        ("Ignoring unexpected goal response") unless the send holds the executor off."""
+        with self.lock:
+            return fn(*args, **kwargs)
 
     def stop(self):
         self._stop.set()

@@ -180,7 +180,7 @@ def test_a_move_waits_for_the_planner_service_to_be_discovered(ros_context):
         Parameter("planner_timeout_s", value=30.0)])
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
-    ready = node._planner_ready()
+    ready = node._wait_until(node.plan_client.service_is_ready, node.p["planner_timeout_s"])
     spin_for(ex, 0.3)
     assert not ready.done()                                   # no planner yet: still waiting
     planner = rclpy.create_node("late_planner", context=ros_context)
@@ -199,7 +199,7 @@ def test_a_missing_planner_fails_the_move_after_planner_timeout_s(ros_context):
         Parameter("planner_timeout_s", value=0.2)])
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
-    ready = node._planner_ready()
+    ready = node._wait_until(node.plan_client.service_is_ready, node.p["planner_timeout_s"])
     end = time.monotonic() + 10.0
     while not ready.done() and time.monotonic() < end:
         ex.spin_once(timeout_sec=0.05)

@@ -61,13 +61,14 @@ SPECS = (
               20000.0, default=2000.0),
     ParamSpec("library_file", "str", "trajectory library (.npz); '' = plan every move",
               default=""),
-    ParamSpec("planner_timeout_s", "float", "s wall, wait for the planner service", 0.1, 3600.0,
-              default=120.0),
+    ParamSpec("planner_timeout_s", "float", "s wall, wait for the planner service, and again "
+              "for its answer; then the goal aborts", 0.1, 3600.0, default=120.0),
     ParamSpec("stale_timeout_s", "float", "s wall, no sensor sample for this long -> 0 V",
               1e-3, 10.0, default=0.1),
     ParamSpec("rest_tolerance_m", "float", "m, how close to a resting position a move may start",
               1e-6, 1e-3, default=1e-4),
-    ParamSpec("n_sigma", "int", "sigma parameters for on-demand plans", 0, 100, default=4),
+    ParamSpec("n_sigma", "int", "sigma parameters for on-demand plans (eq. 36)", 1, 32,
+              default=4),
     ParamSpec("executor", "str", "rclpy executor: default (SingleThreadedExecutor) or events",
               choices=("default", "events"), default="events"),
     ParamSpec("feedback_period_s", "float", "s plant time between action feedback messages",
@@ -94,6 +95,10 @@ class LoopStats:
             p50, p99 = np.percentile(np.fromiter(self.ages, float), (50, 99))
             out |= {"sample_age_p50_ms": f"{p50 * 1e3:.3f}", "sample_age_p99_ms": f"{p99 * 1e3:.3f}"}
         return out
+
+
+class Canceled(Exception):
+    """The client canceled the goal before the mass moved."""
 
 
 @dataclass
@@ -141,6 +146,9 @@ class MagneticControllerNode(Node):
         self._stale = False
         self.loop = LoopStats()
         self.move: Move | None = None
+        self._goal_active = False    # an action goal is accepted and not finished (planning too)
+        self.rejected_goals = 0
+        self.last_rejection = ""
         self.steps = 0
         self.step_us = 0.0
         self.z_hat = math.nan
@@ -274,7 +282,7 @@ class MagneticControllerNode(Node):
         if late > GOAL_MAX_AGE_S * 1e9:
             self.get_logger().warn(f"goal topic: goal due {late * 1e-9:.3f} s ago, dropped")
             return
-        if self.move is not None or self.ctrl.busy:
+        if self.move is not None or self.ctrl.busy or self._goal_active:
             self.get_logger().warn("goal topic: a move is running, goal dropped")
             return
         try:
@@ -341,12 +349,31 @@ class MagneticControllerNode(Node):
 
     # ------------------------------------------------------------ MoveTo action
     def on_goal(self, goal) -> GoalResponse:
-        if self.move is not None or self.ctrl.busy:
-            self.get_logger().warn("MoveTo rejected: a move is running")
+        """One goal at a time, planning included; a bad field is refused here (logged, counted)."""
+        why = self._refusal(goal)
+        if why:
+            self.rejected_goals += 1
+            self.last_rejection = why
+            self.get_logger().warn(f"MoveTo rejected: {why}", throttle_duration_sec=1.0)
             return GoalResponse.REJECT
+        self._goal_active = True
         return GoalResponse.ACCEPT
 
+    def _refusal(self, goal) -> str:
+        """Why ``goal`` (MoveTo.Goal) cannot start now, or ''."""
+        if self._goal_active or self.move is not None or self.ctrl.busy:
+            return "a move is running (one goal at a time)"
+        n = len(self.stable)
+        if goal.goal_index != MoveTo.Goal.REST and not 0 <= goal.goal_index < n:
+            return f"goal index {goal.goal_index} out of range (REST or 0..{n - 1})"
+        v = goal.kick_voltage
+        if not (math.isnan(v) or v == 0.0 or 0.0 < v <= self.act.piezo_U_max):
+            return (f"kick_voltage {v} V: NaN (as planned), 0 (no kick) or in "
+                    f"(0, {self.act.piezo_U_max:g}] V")
+        return ""
+
     def on_cancel(self, _goal_handle) -> CancelResponse:
+        """Accepted: while planning the goal ends at once; in flight the catch is finished."""
         return CancelResponse.ACCEPT
 
     def resting_label(self, z: float):
@@ -356,15 +383,26 @@ class MagneticControllerNode(Node):
         return label if abs(h - z) <= self.p["rest_tolerance_m"] else None
 
     async def execute(self, goal_handle):
+        try:
+            return await self._execute(goal_handle)
+        finally:
+            self._goal_active = False
+
+    async def _execute(self, goal_handle):
         req = goal_handle.request
         result = MoveTo.Result()
         try:
             # a goal may come before the first sensor sample (the action server is found
             # first): the position must be known before the start is judged
-            if not await self._wait_until(lambda: self.steps > 0, FIRST_SAMPLE_WAIT_S):
+            if not await self._wait_for(lambda: self.steps > 0, FIRST_SAMPLE_WAIT_S, goal_handle):
                 raise RuntimeError(f"no sensor sample within {FIRST_SAMPLE_WAIT_S:g} s")
             start, goal, goal_z = self._endpoints(req.goal_index)
-            traj, kick = await self._trajectory(start, goal, req.kick_voltage)
+            traj, kick = await self._trajectory(start, goal, req.kick_voltage, goal_handle)
+        except Canceled:
+            goal_handle.canceled()
+            result.message = "canceled before the move started"
+            self.get_logger().info("MoveTo canceled while preparing: nothing moved")
+            return result
         except (ValueError, RuntimeError) as exc:
             goal_handle.abort()
             result.message = str(exc)
@@ -387,7 +425,10 @@ class MagneticControllerNode(Node):
         result.current_integral, result.max_current = move.i2, move.i_max
         result.success = outcome == "settled"
         result.message = outcome
-        (goal_handle.succeed if result.success else goal_handle.abort)()
+        if outcome.startswith("canceled"):
+            goal_handle.canceled()
+        else:
+            (goal_handle.succeed if result.success else goal_handle.abort)()
         return result
 
     def _endpoints(self, goal_index: int):
@@ -404,12 +445,16 @@ class MagneticControllerNode(Node):
             raise ValueError("already at the goal")
         return here, goal, goal_z
 
-    async def _trajectory(self, start, goal, kick_voltage: float):
-        """(Trajectory, kick volts or None) from the library, else from the planner."""
+    async def _trajectory(self, start, goal, kick_voltage: float, handle):
+        """(Trajectory, kick volts or None) from the library, else from the planner.
+
+        Each wait (for the service, for its answer) lasts at most planner_timeout_s and
+        ends early on a cancel (:class:`Canceled`)."""
         found = self._from_library(start, goal, kick_voltage)
         if found is not None:
             return found
-        if not await self._planner_ready():
+        timeout = self.p["planner_timeout_s"]
+        if not await self._wait_for(self.plan_client.service_is_ready, timeout, handle):
             raise RuntimeError(f"no library entry for {start} -> {goal} and no planner at "
                                f"{PLAN_SERVICE} within {self.p['planner_timeout_s']:g} s")
         req = PlanTrajectory.Request(start_index=self._index(start), start_height=math.nan,
@@ -420,16 +465,27 @@ class MagneticControllerNode(Node):
                 req.kick_voltage = float(kick_voltage)
             elif not math.isfinite(kick_voltage):
                 req.optimise_kick = True
-        res = await self.plan_client.call_async(req)
+        call = self.plan_client.call_async(req)
+        try:
+            answered = await self._wait_for(call.done, timeout, handle)
+        finally:
+            if not call.done():
+                self.plan_client.remove_pending_request(call)
+        if not answered:
+            raise RuntimeError(f"planner: no answer within {timeout:g} s (planner_timeout_s)")
+        res = call.result()
         if res is None or not res.success:
             raise RuntimeError(f"planner: {res.status if res else 'no answer'}")
         kick = res.trajectory.kick_voltage or None
         return trajectory_from_msg(res.trajectory, {"cost": res.cost}), kick
 
-    def _planner_ready(self) -> Future:
-        """A future that turns True once the planner service is discovered (DDS discovery takes
-        up to ~2 s here), False after planner_timeout_s of wall time; the loop keeps running."""
-        return self._wait_until(self.plan_client.service_is_ready, self.p["planner_timeout_s"])
+    async def _wait_for(self, condition, timeout_s: float, handle) -> bool:
+        """True once ``condition()`` holds, False after ``timeout_s`` of wall time;
+        raises :class:`Canceled` when the client cancels ``handle`` meanwhile."""
+        ok = await self._wait_until(lambda: condition() or handle.is_cancel_requested, timeout_s)
+        if handle.is_cancel_requested:
+            raise Canceled()
+        return ok and condition()
 
     def _wait_until(self, condition, timeout_s: float) -> Future:
         """A future that turns True once ``condition()`` holds, False after ``timeout_s`` of
@@ -463,6 +519,14 @@ class MagneticControllerNode(Node):
             m.handle.publish_feedback(MoveTo.Feedback(
                 mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
                 reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
+        if (m.handle is not None and m.handle.is_cancel_requested and self.ctrl.mode == "settle"
+                and not m.done.done()):
+            # canceled in flight: the catch is finished (tracking ends at the goal), then
+            # the coils go off instead of settling
+            self.ctrl.abort()
+            m.z_final, m.t_end = self.z_hat, t
+            m.done.set_result(f"canceled: caught, coils off at {t - m.t_start:.4f} s")
+            return
         if not self.ctrl.busy and not m.done.done():
             m.z_final, m.t_end = self.z_hat, t
             if m.handle is None:  # a goal from the topic: nobody awaits the result
@@ -479,7 +543,9 @@ class MagneticControllerNode(Node):
                    else "sensor data stale: coils at 0 V")
         values = {"mode": self.ctrl.mode, "steps": str(self.steps),
                   "step_us": f"{self.step_us:.1f}", "z_hat_m": f"{self.z_hat:.7e}",
-                  "command_delay_samples": str(self.command_delay), **self.loop.values()}
+                  "command_delay_samples": str(self.command_delay),
+                  "rejected_goals": str(self.rejected_goals), "last_rejection": self.last_rejection,
+                  **self.loop.values()}
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status.append(DiagnosticStatus(level=level, name="magnetic_controller: loop",
