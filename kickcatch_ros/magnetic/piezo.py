@@ -22,6 +22,14 @@ import numpy as np
 #: The analytic kick is cut to zero after this many tau2; the jump left there
 #: is exp(-20) = 2e-9 of U_p (0.2 uV at 100 V), far below any physical effect.
 END_TAUS = 20.0
+#: Time constants and sample spacings a kick may have, s (the range of the piezo.tau*_s
+#: parameters); below 0.1 µs the edge is no physics the plant integrates.
+TIME_RANGE_S = (1e-7, 1.0)
+#: tau2 / tau1 at least: as they meet, eq. (15)'s Û is 0/0 and the kick is ill-defined.
+MIN_TAU_RATIO = 1.01
+#: A sampled kick lasts at most this long, s, and has at most this many samples.
+MAX_SAMPLED_S = 1.0
+MAX_SAMPLES = 100_000
 
 
 def u_hat(tau1: float, tau2: float) -> float:
@@ -49,9 +57,14 @@ class KickWaveform:
     t_start: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.tau1 < self.tau2) or not all(
-                math.isfinite(v) for v in (self.U_p, self.tau1, self.tau2, self.t_start)):
-            raise ValueError(f"kick needs finite U_p and 0 < tau1 < tau2, got {self}")
+        lo, hi = TIME_RANGE_S
+        if not all(math.isfinite(v) for v in (self.U_p, self.tau1, self.tau2, self.t_start)):
+            raise ValueError(f"kick needs finite values, got {self}")
+        if not (lo <= self.tau1 <= hi and lo <= self.tau2 <= hi
+                and self.tau2 >= MIN_TAU_RATIO * self.tau1):
+            raise ValueError(f"kick needs {lo:g} s <= tau1, tau2 <= {hi:g} s and tau2 >= "
+                             f"{MIN_TAU_RATIO:g} tau1, got tau1 = {self.tau1:g} s, "
+                             f"tau2 = {self.tau2:g} s")
 
     @property
     def amplitude(self) -> float:
@@ -101,9 +114,17 @@ class SampledWaveform:
     t_start: float = 0.0
 
     def __post_init__(self) -> None:
+        if np.size(self.samples) > MAX_SAMPLES:
+            raise ValueError(f"sampled waveform has {np.size(self.samples)} samples "
+                             f"(at most {MAX_SAMPLES})")
         object.__setattr__(self, "samples", tuple(float(s) for s in np.ravel(self.samples)))
-        if not self.dt > 0.0 or not all(math.isfinite(s) for s in self.samples):
-            raise ValueError("sampled waveform needs dt > 0 and finite samples")
+        lo, hi = TIME_RANGE_S
+        if not (lo <= self.dt <= hi) or not all(math.isfinite(s) for s in self.samples):
+            raise ValueError(f"sampled waveform needs {lo:g} s <= dt <= {hi:g} s and finite "
+                             f"samples, got dt = {self.dt:g} s")
+        if len(self.samples) * self.dt > MAX_SAMPLED_S or not math.isfinite(self.t_start):
+            raise ValueError(f"sampled waveform lasts {len(self.samples) * self.dt:g} s "
+                             f"(at most {MAX_SAMPLED_S:g} s) or starts at no finite time")
 
     @classmethod
     def from_kick(cls, kick: KickWaveform, dt: float) -> "SampledWaveform":

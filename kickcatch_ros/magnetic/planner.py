@@ -483,13 +483,19 @@ class _Problem:
 
 
 _PROBLEMS: dict[tuple, _Problem] = {}
+# Built NLPs kept, least recently used dropped first: each holds 80-100 MB, so a long-running
+# planner asked for many shapes (n_sigma, kick modes) must not grow without bound.
+MAX_CACHED_PROBLEMS = 8
 
 
 def _problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law, sym):
     """(problem, seconds spent building it now: 0 if it was cached)."""
     key = (act, id(forces), n_sigma, nominal, kick, q_min, lambda_law, sym)
     if key in _PROBLEMS:
+        _PROBLEMS[key] = _PROBLEMS.pop(key)        # most recently used last
         return _PROBLEMS[key], 0.0
+    while len(_PROBLEMS) >= MAX_CACHED_PROBLEMS:
+        _PROBLEMS.pop(next(iter(_PROBLEMS)))
     _PROBLEMS[key] = prob = _Problem(act, forces, n_sigma, nominal, kick, q_min, lambda_law, sym)
     return prob, prob.build_time_s
 

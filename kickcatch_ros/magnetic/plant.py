@@ -16,12 +16,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from kickcatch_ros.contract import COMMAND_DELAY_SAMPLES
+from kickcatch_ros.contract import COMMAND_DELAY_SAMPLES, KICK_MAX_LEAD_S
 from kickcatch_ros.magnetic import model
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
-from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SampledSettings, validated
+from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SampledSettings, SettingsError, validated
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("actuator", "str", "which rig this plant emulates (one per process)",
@@ -73,7 +73,6 @@ class PlantSettings(SampledSettings):
         settings = cls(validated(flat, PLANT_SPECS))
         init = settings["initial_state"]
         if init != "rest" and not (init.startswith("equilibrium") and init[11:].isdigit()):
-            from kickcatch_ros.settings import SettingsError
             raise SettingsError(f"parameter 'initial_state' is '{init}', expected rest or "
                                 "equilibriumN (N = index of a stable equilibrium)")
         return settings
@@ -93,6 +92,7 @@ class CommandStats:
     kicks_accepted: int = 0
     kicks_rejected: int = 0
     kicks_saturated: int = 0
+    requests_refused: int = 0    # service requests refused (a reset to an unknown mode or well)
 
     @property
     def rejected(self) -> int:
@@ -141,7 +141,11 @@ class MagneticPlant:
         self.stepper = MagneticStepper(self.params, self.dt)
         self.stats = CommandStats()
         self._stable = None
-        self.reset_to(settings["initial_state"])
+        try:
+            self.reset_to(settings["initial_state"])
+        except ValueError as exc:
+            raise SettingsError(f"parameter 'initial_state' is '{settings['initial_state']}': "
+                                f"{exc}") from exc
         # compile (or load the cached) stepper now, not in the first sample of a run
         self.stepper.step(0.0, self.x, np.zeros(act.n_coils), None)
 
@@ -238,7 +242,8 @@ class MagneticPlant:
         Give either ``peak_voltage`` (eq. 14 with the configured tau1, tau2) or
         ``samples`` (V) with ``sample_period`` (s). ``start_time`` (plant time,
         s) defaults to the start of the next sample. Voltages are saturated to
-        [0, U_max]; the effective kick is scaled by the seeded scatter.
+        [0, U_max] after the seeded scatter has scaled the effective kick. A kick may
+        start at most ``KICK_MAX_LEAD_S`` ahead of plant time.
         """
         start = self.t if start_time is None or start_time < self.t else float(start_time)
         scale = 1.0 + self.settings["kick.scatter_rel"] * self.kick_rng.standard_normal()
@@ -251,14 +256,17 @@ class MagneticPlant:
             if kick is None:
                 raise ValueError("no waveform given")
             if isinstance(kick, KickWaveform):
-                sat = not 0.0 <= kick.U_p <= u_max
-                kick = KickWaveform(min(max(kick.U_p, 0.0), u_max) * max(scale, 0.0),
-                                    kick.tau1, kick.tau2, kick.t_start)
+                u_p = kick.U_p * max(scale, 0.0)
+                sat = not 0.0 <= u_p <= u_max
+                kick = KickWaveform(min(max(u_p, 0.0), u_max), kick.tau1, kick.tau2,
+                                    kick.t_start)
             else:
-                arr = kick.array
+                arr = kick.array * max(scale, 0.0)
                 sat = bool(np.any((arr < 0.0) | (arr > u_max)))
-                kick = SampledWaveform(tuple(np.clip(arr, 0.0, u_max) * max(scale, 0.0)),
-                                       kick.dt, kick.t_start)
+                kick = SampledWaveform(tuple(np.clip(arr, 0.0, u_max)), kick.dt, kick.t_start)
+            if not kick.t_start <= self.t + KICK_MAX_LEAD_S:
+                raise ValueError(f"starts {kick.t_start - self.t:g} s ahead of plant time "
+                                 f"(at most {KICK_MAX_LEAD_S:g} s)")
         except (TypeError, ValueError) as exc:
             self.stats.kicks_rejected += 1
             return f"invalid kick: {exc}"

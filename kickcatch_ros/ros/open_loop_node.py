@@ -137,7 +137,7 @@ def _run(node: OpenLoopKick) -> int:
 
 
 def main(args=None) -> int:
-    return run_node(OpenLoopKick, "open_loop_kick", args, _run)
+    return run_node(OpenLoopKick, "open_loop_kick", args, _run, graceful=False)
 
 
 if __name__ == "__main__":

@@ -21,13 +21,17 @@ from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
 SERVICE = TOPICS["plan"]
+# sigma parameters of eq. (36) a request may ask for. Each new count builds an NLP (about
+# 4 s and 80-100 MB here at 1..32); 1000 took 68 s and 2.4 GB and 2**32 - 1 killed the
+# planner (std::bad_alloc), so the request is bounded.
+MIN_N_SIGMA, MAX_N_SIGMA = 1, 32
 PARAM_FILES = ("trajectory_planner.yaml", "magnetic_actuator.yaml")
 SPECS = (
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
     ParamSpec("max_wall_s", "float", "s, wall-time limit of one IPOPT run", 0.1, 600.0,
               default=20.0),
     ParamSpec("max_iter", "int", "IPOPT iteration limit", 1, 100000, default=300),
-    ParamSpec("default_n_sigma", "int", "sigma parameters when the request gives 0", 0, 100,
+    ParamSpec("default_n_sigma", "int", "sigma parameters when the request gives 0", 1, 32,
               default=4),
     ParamSpec("w1", "float", "1/s, default weight of T_f in eq. (28)", 0.0, 1e6, default=1.0),
     ParamSpec("w2", "float", "1/(A^2 s), default weight of int i^T i (<= 0: 1/i_max^2)", -1.0,
@@ -70,6 +74,10 @@ class TrajectoryPlanner(Node):
             if kick is not None and kick != "optimise" and not 0 < kick <= self.act.piezo_U_max:
                 raise ValueError(f"kick voltage {kick} V outside (0, {self.act.piezo_U_max}] V")
             n_sigma = int(req.n_sigma) or self.p["default_n_sigma"]
+            if not MIN_N_SIGMA <= n_sigma <= MAX_N_SIGMA:
+                raise ValueError(f"n_sigma {n_sigma} outside {MIN_N_SIGMA}..{MAX_N_SIGMA} "
+                                 "(0 = the default)")
+            _check_finite(req)
             w1 = req.w1 if req.w1 > 0 else self.p["w1"]
             w2 = req.w2 if req.w2 > 0 else (self.p["w2"] if self.p["w2"] > 0 else None)
             result = plan(self.act, self.forces, start, goal, kick_voltage=kick, n_sigma=n_sigma,
@@ -87,6 +95,18 @@ class TrajectoryPlanner(Node):
         self.get_logger().info(f"plan {start} -> {goal}: {res.status}, T_f = {res.t_final:.4f} s, "
                                f"IPOPT {res.solve_time:.3f} s")
         return res
+
+
+def _check_finite(req) -> None:
+    """ValueError for a field that may be NaN (= unset) but never infinite, or a non-finite
+    initial state."""
+    for name in ("start_height", "goal_height", "w1", "w2"):
+        if math.isinf(getattr(req, name)):
+            raise ValueError(f"{name} is {getattr(req, name)}")
+    if req.has_initial_state:
+        for name in ("initial_position", "initial_velocity", "initial_acceleration"):
+            if not math.isfinite(getattr(req, name)):
+                raise ValueError(f"{name} is {getattr(req, name)}")
 
 
 def main(args=None) -> int:

@@ -28,11 +28,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import PublisherEventCallbacks
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from kickcatch_ros import contract
 from kickcatch_ros.ros.qos import STREAM as QOS
+from kickcatch_ros.ros.runner import running
+from kickcatch_ros.settings import SettingsError
+
 POLL_S = 0.002  # lock-step wait granularity, wall s
 AGE_WINDOW = 2000     # accepted commands whose arrival age the timing diagnostic summarises
 MAX_CATCH_UP_S = 1.0  # s: a longer stall of the plant process resynchronises the time base
@@ -83,11 +87,22 @@ class TimingStats:
         return DiagnosticStatus.OK, "ok"
 
 
+def _sim_time_is_read_only(params) -> SetParametersResult:
+    if any(p.name == "use_sim_time" for p in params):
+        return SetParametersResult(successful=False, reason="the plant owns the clock: "
+                                   "use_sim_time is read-only here (clock_mode sets the mode)")
+    return SetParametersResult(successful=True)
+
+
 class SampledPlantNode(Node):
     """Base of the plant-simulator nodes; see the module docstring."""
 
     def setup_sampling(self) -> None:
         """Clock mode, counters, /clock and /diagnostics publishers, the real-time timer."""
+        if self.get_parameter("use_sim_time").value:
+            raise SettingsError("parameter 'use_sim_time' is true: the plant owns the clock "
+                                "(clock_mode lockstep publishes /clock); leave it false")
+        self.add_on_set_parameters_callback(_sim_time_is_read_only)
         self.dt_ns = self.settings.dt_ns
         self.lockstep = self.settings["clock_mode"] == "lockstep"
         self._cmd_for_k: int | None = None      # sample index the last accepted command answers
@@ -280,11 +295,11 @@ class SampledPlantNode(Node):
         timeout = self.settings["lockstep.handshake_timeout_s"]
         first = self.settings["lockstep.wait_for_first_command"]
         stop = None if max_samples is None else self.plant.k + max_samples
-        while rclpy.ok(context=self.context) and (stop is None or self.plant.k < stop):
+        while running(self) and (stop is None or self.plant.k < stop):
             k = self.plant.k
             self.publish_sample()
             deadline = time.monotonic() + timeout
-            while self._cmd_for_k != k and rclpy.ok(context=self.context):
+            while self._cmd_for_k != k and running(self):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     if first and self._cmd_for_k is None:

@@ -86,7 +86,7 @@ class PlantSimulator(SampledPlantNode):
                                     self.plant.t if start is None else start)
             except ValueError as exc:
                 self.plant.stats.kicks_rejected += 1
-                self.get_logger().error(f"piezo kick rejected: {exc}")
+                self.get_logger().error(f"piezo kick rejected: {exc}", throttle_duration_sec=1.0)
                 return
             reason = self.plant.command_kick(kick, start_time=start)
         elif msg.shape == PiezoKickCommand.SHAPE_SAMPLES:
@@ -96,18 +96,26 @@ class PlantSimulator(SampledPlantNode):
             self.plant.stats.kicks_rejected += 1
             reason = f"unknown shape {msg.shape}"
         if reason is not None:
-            self.get_logger().error(f"piezo kick rejected: {reason}")
+            self.get_logger().error(f"piezo kick rejected: {reason}", throttle_duration_sec=1.0)
         else:
             self.get_logger().info(f"piezo kick at t = {self.plant.kick.t_start:.6f} s (received at t = {self.plant.t:.6f} s): {self.plant.kick}")
 
     def on_reset(self, req: ResetPlant.Request, res: ResetPlant.Response) -> ResetPlant.Response:
         self._events += 1
+        modes = {ResetPlant.Request.REST: "rest", ResetPlant.Request.EQUILIBRIUM: "equilibrium"}
+        if req.mode not in modes:
+            res.success = False
+            res.message = f"refused: mode {req.mode} is neither REST (0) nor EQUILIBRIUM (1)"
+            self.plant.stats.requests_refused += 1
+            self.get_logger().warn(res.message, throttle_duration_sec=1.0)
+            return res
         target = "rest" if req.mode == ResetPlant.Request.REST else f"equilibrium{req.equilibrium_index}"
         try:
             res.position = self.plant.reset_to(target)
             res.success, res.message = True, f"reset to {target}"
         except ValueError as exc:
-            res.success, res.message = False, str(exc)
+            res.success, res.message = False, f"refused: {exc}"
+            self.plant.stats.requests_refused += 1
         self.get_logger().info(res.message)
         return res
 

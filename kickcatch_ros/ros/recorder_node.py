@@ -44,6 +44,7 @@ from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.bag.schemas import SchemaError
 from kickcatch_ros.bag.writer import BagWriter
 from kickcatch_ros.ros.params import declare
+from kickcatch_ros.ros.runner import parameter_error
 from kickcatch_ros.settings import ParamSpec
 
 SPECS = (
@@ -296,7 +297,11 @@ def spin(node: Recorder, ex, stop: list) -> None:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:           # rclpy's RCLError: e.g. a missing params file
+        print(f"recorder: error: {parameter_error(exc)}", file=sys.stderr)
+        return 2
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
@@ -309,7 +314,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # noqa: BLE001 - report a setup error, still close the bag
-        print(f"recorder: error: {exc}", file=sys.stderr)
+        print(f"recorder: error: {parameter_error(exc)}", file=sys.stderr)
         if node is None:
             return 2
     finally:

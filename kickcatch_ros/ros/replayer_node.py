@@ -40,6 +40,7 @@ import time
 
 import rclpy
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
@@ -48,7 +49,8 @@ from kickcatch_ros.bag import Bag, BagError
 from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.ros.params import declare
 from kickcatch_ros.ros.recorder_node import _names, message_class, qos_profile
-from kickcatch_ros.settings import ParamSpec
+from kickcatch_ros.ros.runner import parameter_error
+from kickcatch_ros.settings import ParamSpec, SettingsError
 
 SPECS = (
     ParamSpec("bag", "str", "bag directory (or .mcap file) to play", default=""),
@@ -379,7 +381,11 @@ class Replayer(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:           # rclpy's RCLError: e.g. a missing params file
+        print(f"replayer: error: {parameter_error(exc)}", file=sys.stderr)
+        return 2
     node, spinner = None, None
     try:
         node = Replayer()
@@ -392,8 +398,8 @@ def main(args=None) -> int:
         summary = node.play()
         print(json.dumps(summary), flush=True)
         return 0
-    except BagError as exc:
-        print(f"replayer: error: {exc}", file=sys.stderr)
+    except (BagError, SettingsError, ParameterException) as exc:
+        print(f"replayer: error: {parameter_error(exc)}", file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130

@@ -3,14 +3,34 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 import sys
+import threading
 from typing import Callable
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from kickcatch_ros.settings import SettingsError
+
+
+# Set by the first SIGINT/SIGTERM of a node run with run_node(graceful=True): its loops end
+# between two callbacks, so no callback is cut by a KeyboardInterrupt or a dead context.
+STOP = threading.Event()
+
+
+def running(node: Node) -> bool:
+    """True until shutdown or the first stop signal."""
+    return rclpy.ok(context=node.context) and not STOP.is_set()
+
+
+def _on_signal(signum, frame) -> None:
+    if STOP.is_set():
+        raise KeyboardInterrupt    # a second signal: stop at once
+    STOP.set()
 
 
 def spin(node: Node, executor=None) -> int:
@@ -21,7 +41,7 @@ def spin(node: Node, executor=None) -> int:
     """
     ex = executor or SingleThreadedExecutor()
     ex.add_node(node)
-    while rclpy.ok(context=node.context):
+    while running(node):
         try:
             ex.spin_once(timeout_sec=0.1)
         except Exception:  # a callback racing the shutdown publishes on a dead context
@@ -57,19 +77,46 @@ def _fine_timer_slack() -> None:
         pass
 
 
+def parameter_error(exc: Exception) -> str:
+    """One line ``parameter 'NAME': why`` from rclpy's exceptions (which end in ': NAME'),
+    a parameter-file error of rclpy.init, or a :class:`SettingsError` (already one line)."""
+    text = " ".join(str(exc).split())
+    if isinstance(exc, ParameterException) and ": " in text:
+        why, name = text.rsplit(": ", 1)
+        why = why.split("Reason: ", 1)[-1]
+        return f"parameter '{name}': {why}"
+    if "params file" in text:
+        return "parameter file: " + text.split(", at ", 1)[0].removeprefix("failed to initialize rcl: ")
+    return text
+
+
 def run_node(make: Callable[[], Node], name: str, args=None,
-             body: Callable[[Node], int | None] = spin) -> int:
+             body: Callable[[Node], int | None] = spin, graceful: bool = True) -> int:
     """Run ``body(make())`` in an initialised rclpy; return the process exit code.
 
-    A :class:`SettingsError` while building the node prints a clear message and
+    A bad parameter (a :class:`SettingsError`, rclpy's range and type checks, an
+    unreadable parameter file) prints one line ``NAME: error: parameter ...: why`` and
     exits 2; SIGINT/shutdown exit 0 (or 130 when ``body`` was interrupted).
+    ``graceful``: the first SIGINT/SIGTERM sets :data:`STOP` (``body`` loops on
+    :func:`running`) instead of raising KeyboardInterrupt inside a callback.
     """
-    rclpy.init(args=args)
+    try:
+        if graceful:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, _on_signal)
+        else:
+            rclpy.init(args=args)
+    except RuntimeError as exc:           # rclpy's RCLError: e.g. a missing params file
+        print(f"{name}: error: {parameter_error(exc)}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = make()
         prepare_process(node)
         rc = body(node)
+        if STOP.is_set() and body is not spin:
+            return 130 if rc else 0
         return 0 if rc is None else rc
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0 if body is spin else 130
@@ -79,8 +126,8 @@ def run_node(make: Callable[[], Node], name: str, args=None,
         if rclpy.ok():
             raise
         return 0 if body is spin else 130
-    except SettingsError as exc:
-        print(f"{name}: parameter error: {exc}", file=sys.stderr)
+    except (SettingsError, ParameterException) as exc:
+        print(f"{name}: error: {parameter_error(exc)}", file=sys.stderr)
         return 2
     finally:
         if node is not None:

@@ -90,7 +90,7 @@ class SpherePlantSimulator(SampledPlantNode):
         reason = self.plant.command_pulses(list(msg.amplitude), list(msg.delay), list(msg.width),
                                            start)
         if reason is not None:
-            self.get_logger().error(f"pulse program rejected: {reason}")
+            self.get_logger().error(f"pulse program rejected: {reason}", throttle_duration_sec=1.0)
 
     def on_reset(self, _req, res: Trigger.Response) -> Trigger.Response:
         self._events += 1

@@ -174,4 +174,4 @@ def _run(node: Tour) -> int:
 
 
 def main(args=None) -> int:
-    return run_node(Tour, "tour", args, _run)
+    return run_node(Tour, "tour", args, _run, graceful=False)
