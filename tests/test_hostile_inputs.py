@@ -57,20 +57,24 @@ def rig():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     g = Graph(env, echo=False)
-    g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env,
-                                                  overrides=["clock_mode:=realtime"]))
-    g.start("planner", "trajectory_planner", node_args("magnetic", "trajectory_planner.yaml", env))
-    probe = Probe(ctx)
-    ex = EventsExecutor(context=ctx)
-    ex.add_node(probe.node)
-    spin = Spinner(ex)
-    assert probe.reset.wait_for_service(timeout_sec=60.0)
-    assert probe.plan.wait_for_service(timeout_sec=60.0)
-    assert wait_until(lambda: probe.kick.get_subscription_count() > 0 and probe.truth, 60.0)
-    yield g, probe
-    spin.stop()
-    g.stop()
-    ctx.shutdown()
+    spin = None
+    try:
+        g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env,
+                                                      overrides=["clock_mode:=realtime"]))
+        g.start("planner", "trajectory_planner", node_args("magnetic", "trajectory_planner.yaml", env))
+        probe = Probe(ctx)
+        ex = EventsExecutor(context=ctx)
+        ex.add_node(probe.node)
+        spin = Spinner(ex)
+        assert probe.reset.wait_for_service(timeout_sec=60.0)
+        assert probe.plan.wait_for_service(timeout_sec=60.0)
+        assert wait_until(lambda: probe.kick.get_subscription_count() > 0 and probe.truth, 60.0)
+        yield g, probe
+    finally:
+        if spin is not None:
+            spin.stop()
+        g.stop()
+        ctx.shutdown()
 
 
 def alive(g):

@@ -78,25 +78,29 @@ def graph(tmp_path_factory, setup1, forces1):
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     g = Graph(env, echo=False)
-    g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env, overrides=[
-        "clock_mode:=lockstep", "initial_state:=equilibrium0"]))
-    g.start("planner", "trajectory_planner", planner_args(env))
-    g.start("controller", "magnetic_controller", node_args(
-        "magnetic", "magnetic_controller.yaml", env, overrides=[
-            "use_sim_time:=true", f"library_file:={lib}",
-            f"planner_timeout_s:={PLANNER_TIMEOUT_S}"]))
-    op = Operator(ctx)
-    ex = EventsExecutor(context=ctx)
-    ex.add_node(op.node)
-    spin = op.spin = Spinner(ex)
-    assert op.client.wait_for_server(timeout_sec=60.0)
-    assert op.plan.wait_for_service(timeout_sec=60.0)
-    assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > 100, 120.0), \
-        [n.lines[-5:] for n in g.nodes]
-    yield g, op, stable
-    spin.stop()
-    g.stop()
-    ctx.shutdown()
+    spin = None
+    try:
+        g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env, overrides=[
+            "clock_mode:=lockstep", "initial_state:=equilibrium0"]))
+        g.start("planner", "trajectory_planner", planner_args(env))
+        g.start("controller", "magnetic_controller", node_args(
+            "magnetic", "magnetic_controller.yaml", env, overrides=[
+                "use_sim_time:=true", f"library_file:={lib}",
+                f"planner_timeout_s:={PLANNER_TIMEOUT_S}"]))
+        op = Operator(ctx)
+        ex = EventsExecutor(context=ctx)
+        ex.add_node(op.node)
+        spin = op.spin = Spinner(ex)
+        assert op.client.wait_for_server(timeout_sec=60.0)
+        assert op.plan.wait_for_service(timeout_sec=60.0)
+        assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > 100, 120.0), \
+            [n.lines[-5:] for n in g.nodes]
+        yield g, op, stable
+    finally:
+        if spin is not None:
+            spin.stop()
+        g.stop()
+        ctx.shutdown()
 
 
 def planner_args(env):

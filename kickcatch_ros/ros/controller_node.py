@@ -18,6 +18,7 @@ stop arriving for ``stale_timeout_s``.
 """
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from collections import deque
@@ -53,6 +54,7 @@ from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
 
 ACTION, GOAL_TOPIC, PLAN_SERVICE = TOPICS["move_to"], TOPICS["goal"], TOPICS["plan"]
 FIRST_SAMPLE_WAIT_S = 10.0   # s wall a goal waits for the first sensor sample
+GOAL_QUEUE = 10            # topic goals waiting for their start_time, at most
 GOAL_MAX_AGE_S = 1.0       # s of plant time: an older latched goal is dropped, not started
 PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
 SPECS = (
@@ -87,10 +89,14 @@ class LoopStats:
     dropped: int = 0        # samples that never reached the controller (or were replaced)
     resyncs: int = 0        # stamps went backwards: a restarted plant
     off_grid: int = 0       # stamp steps that are no multiple of the sample period
+    invalid: int = 0        # samples with a non-finite or misshaped measurement (0 V answered)
+    not_current: int = 0    # real time: samples stamped too far from now, not controlled
+    unpaired: int = 0       # halves (position or currents) replaced before their partner came
     ages: deque = field(default_factory=lambda: deque(maxlen=2000))  # s, sample age at step
 
     def values(self) -> dict[str, str]:
-        out = {k: str(getattr(self, k)) for k in ("dropped", "resyncs", "off_grid")}
+        out = {k: str(getattr(self, k)) for k in ("dropped", "resyncs", "off_grid", "invalid",
+                                                  "not_current", "unpaired")}
         if self.ages:
             p50, p99 = np.percentile(np.fromiter(self.ages, float), (50, 99))
             out |= {"sample_age_p50_ms": f"{p50 * 1e3:.3f}", "sample_age_p99_ms": f"{p99 * 1e3:.3f}"}
@@ -184,12 +190,28 @@ class MagneticControllerNode(Node):
             raise SettingsError(f"cannot load the trajectory library '{path}': {exc}") from exc
 
     def on_position(self, msg: ProofMassPosition) -> None:
+        self._note_unpaired(self._pos)
         self._pos = (from_msg_time(msg.header.stamp), msg.position)
         self._try_step()
 
     def on_currents(self, msg: CoilCurrents) -> None:
+        self._note_unpaired(self._cur)
         self._cur = (from_msg_time(msg.header.stamp), np.asarray(msg.current, dtype=float))
         self._try_step()
+
+    def _note_unpaired(self, half) -> None:
+        if half is not None and half[0] > self._last_ns:
+            self.loop.unpaired += 1   # never controlled: its partner did not come
+
+    def _is_current(self, ns: int) -> bool:
+        """Real time: a sample stamped more than stale_timeout_s from now (either way) is
+        not controlled (counted); sim time: every stamp is plant time."""
+        if self.sim_time or abs(time.time_ns() - ns) <= self.p["stale_timeout_s"] * 1e9:
+            return True
+        self.loop.not_current += 1
+        self.get_logger().warn(f"sensor sample stamped {(ns - time.time_ns()) * 1e-9:+.3f} s "
+                               "from now: not controlled", throttle_duration_sec=1.0)
+        return False
 
     def _new_core(self) -> MagneticController:
         return MagneticController(self.act, self.forces, self.dt,
@@ -209,6 +231,9 @@ class MagneticControllerNode(Node):
         if ns == self._last_ns:
             self._publish_cmd(self._u_last, ns)  # the plant offered the same sample again
             return
+        if not self._is_current(ns):
+            self._pos = self._cur = None
+            return
         if self._last_ns >= 0 and not self._check_spacing(ns):
             return
         self._last_ns, self._last_wall = ns, time.monotonic()
@@ -223,6 +248,7 @@ class MagneticControllerNode(Node):
         self.step_us = (time.perf_counter() - t0) * 1e6
         self.steps += 1
         self.z_hat = out.diagnostics.get("z_hat", self.z_hat)
+        self.loop.invalid += int(not out.diagnostics.get("valid", True))
         if out.kick is not None:
             self._publish_kick(out.kick.peak_voltage, round(out.kick.start_time * 1e9))
         self._u_last = out.u_coil
@@ -271,8 +297,13 @@ class MagneticControllerNode(Node):
         if 0 <= due < self._last_ns:
             self.get_logger().warn(f"goal topic: goal arrived {(self._last_ns - due) * 1e-9:.4f} s "
                                    "after its start_time; it starts with the next sample")
-        self._goal_msgs.append(msg)
-
+        # waiting goals in order of start_time, at most the topic's depth (the latest due
+        # is dropped): a goal far in the future never holds up an earlier one
+        bisect.insort(self._goal_msgs, msg, key=lambda m: from_msg_time(m.start_time))
+        if len(self._goal_msgs) > GOAL_QUEUE:
+            self._goal_msgs.pop()
+            self.rejected_goals += 1
+            self.last_rejection = f"goal topic: more than {GOAL_QUEUE} goals waiting"
     def _start_topic_goal(self, ns: int) -> None:
         """Start a topic goal whose start_time has come (library trajectories only: no waiting)."""
         if not self._goal_msgs or from_msg_time(self._goal_msgs[0].start_time) > ns:
@@ -280,10 +311,16 @@ class MagneticControllerNode(Node):
         msg = self._goal_msgs.pop(0)
         late = ns - from_msg_time(msg.start_time)
         if late > GOAL_MAX_AGE_S * 1e9:
-            self.get_logger().warn(f"goal topic: goal due {late * 1e-9:.3f} s ago, dropped")
+            self.rejected_goals += 1
+            self.last_rejection = f"goal topic: due {late * 1e-9:.3f} s ago"
+            self.get_logger().warn(f"goal topic: goal due {late * 1e-9:.3f} s ago, dropped",
+                                   throttle_duration_sec=1.0)
             return
-        if self.move is not None or self.ctrl.busy or self._goal_active:
-            self.get_logger().warn("goal topic: a move is running, goal dropped")
+        why = self._refusal(msg)
+        if why:
+            self.rejected_goals += 1
+            self.last_rejection = why
+            self.get_logger().warn(f"goal topic: {why}, goal dropped", throttle_duration_sec=1.0)
             return
         try:
             start, goal, goal_z = self._endpoints(msg.goal_index)
@@ -291,7 +328,9 @@ class MagneticControllerNode(Node):
             if found is None:
                 raise ValueError(f"no library entry for {start} -> {goal}")
         except ValueError as exc:
-            self.get_logger().error(f"goal topic: {exc}")
+            self.rejected_goals += 1
+            self.last_rejection = f"goal topic: {exc}"
+            self.get_logger().error(f"goal topic: {exc}", throttle_duration_sec=1.0)
             return
         traj, kick = found
         self.move = Move(goal_z=goal_z, t_start=ns * 1e-9, kick_voltage=kick or 0.0,
@@ -360,13 +399,16 @@ class MagneticControllerNode(Node):
         return GoalResponse.ACCEPT
 
     def _refusal(self, goal) -> str:
-        """Why ``goal`` (MoveTo.Goal) cannot start now, or ''."""
+        """Why ``goal`` (MoveTo.Goal or MoveGoal) cannot start now, or ''."""
         if self._goal_active or self.move is not None or self.ctrl.busy:
             return "a move is running (one goal at a time)"
+        return self._bad_fields(goal.goal_index, goal.kick_voltage)
+
+    def _bad_fields(self, index: int, v: float) -> str:
+        """Why a goal index and kick voltage (V) are out of range, or ''."""
         n = len(self.stable)
-        if goal.goal_index != MoveTo.Goal.REST and not 0 <= goal.goal_index < n:
-            return f"goal index {goal.goal_index} out of range (REST or 0..{n - 1})"
-        v = goal.kick_voltage
+        if index != MoveTo.Goal.REST and not 0 <= index < n:
+            return f"goal index {index} out of range (REST or 0..{n - 1})"
         if not (math.isnan(v) or v == 0.0 or 0.0 < v <= self.act.piezo_U_max):
             return (f"kick_voltage {v} V: NaN (as planned), 0 (no kick) or in "
                     f"(0, {self.act.piezo_U_max:g}] V")

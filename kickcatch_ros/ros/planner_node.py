@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.srv import PlanTrajectory
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import from_flat
+from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import trajectory_to_msg
@@ -50,6 +53,11 @@ class TrajectoryPlanner(Node):
         self.forces = load_forces(self.act)
         self.stable = list(find_equilibria(self.act, self.forces).stable_m)
         self.create_service(PlanTrajectory, SERVICE, self.on_plan)
+        self.counts = {"served": 0, "refused": 0, "unconverged": 0}
+        self.last_refusal = ""
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self.create_timer(1.0, self.publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{self.act.setup}: resting positions rest + "
                                f"{[round(z * 1e3, 4) for z in self.stable]} mm")
 
@@ -77,7 +85,7 @@ class TrajectoryPlanner(Node):
             if not MIN_N_SIGMA <= n_sigma <= MAX_N_SIGMA:
                 raise ValueError(f"n_sigma {n_sigma} outside {MIN_N_SIGMA}..{MAX_N_SIGMA} "
                                  "(0 = the default)")
-            _check_finite(req)
+            _check_fields(req, self.act.tube_cap)
             w1 = req.w1 if req.w1 > 0 else self.p["w1"]
             w2 = req.w2 if req.w2 > 0 else (self.p["w2"] if self.p["w2"] > 0 else None)
             result = plan(self.act, self.forces, start, goal, kick_voltage=kick, n_sigma=n_sigma,
@@ -85,8 +93,11 @@ class TrajectoryPlanner(Node):
                           max_iter=self.p["max_iter"])
         except ValueError as exc:
             res.success, res.status = False, f"refused: {exc}"
-            self.get_logger().warn(res.status)
+            self.counts["refused"] += 1
+            self.last_refusal = res.status
+            self.get_logger().warn(res.status, throttle_duration_sec=1.0)
             return res
+        self.counts["served" if result.success else "unconverged"] += 1
         res.success, res.status = bool(result.success), str(result.status)
         res.t_final, res.cost = float(result.T_f), float(result.cost)
         res.solve_time = float(result.ipopt_time_s)
@@ -97,12 +108,29 @@ class TrajectoryPlanner(Node):
         return res
 
 
-def _check_finite(req) -> None:
-    """ValueError for a field that may be NaN (= unset) but never infinite, or a non-finite
-    initial state."""
+    def publish_diagnostics(self) -> None:
+        """'trajectory_planner: requests': served, refused, unconverged, the last refusal."""
+        values = {k: str(v) for k, v in self.counts.items()} | {"last_refusal": self.last_refusal}
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="trajectory_planner: requests",
+            message=f"{self.counts['served']} served, {self.counts['refused']} refused",
+            hardware_id=f"magnetic/{self.act.setup}",
+            values=[KeyValue(key=k, value=v) for k, v in values.items()]))
+        self.pub_diag.publish(arr)
+
+
+def _check_fields(req, tube_cap: float) -> None:
+    """ValueError for a field that may be NaN (= unset) but never infinite, a height outside
+    the tube [0, tube_cap] m, or a non-finite initial state."""
     for name in ("start_height", "goal_height", "w1", "w2"):
         if math.isinf(getattr(req, name)):
             raise ValueError(f"{name} is {getattr(req, name)}")
+    for name in ("start_height", "goal_height") + (("initial_position",) if req.has_initial_state else ()):
+        h = getattr(req, name)
+        if math.isfinite(h) and not 0.0 <= h <= tube_cap:
+            raise ValueError(f"{name} {h} m outside the tube [0, {tube_cap}] m")
     if req.has_initial_state:
         for name in ("initial_position", "initial_velocity", "initial_acceleration"):
             if not math.isfinite(getattr(req, name)):

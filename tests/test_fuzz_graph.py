@@ -1,0 +1,336 @@
+"""Fuzz the running magnetic graph: every input of every node, at least 10,000 times.
+
+The graph is what `kickcatch launch magnetic` starts (real time, 2 kHz, plant, planner and
+controller in their own processes). A separate rclpy process-side node sends generated
+messages and requests, drawing each field from NaN, ±inf, ±1e308, subnormals, zeros,
+plausible values, empty and huge arrays, random enums and random stamps (seeded: a failure
+replays). Fuzzed messages carry ``frame_id`` "fuzz", so what the graph itself publishes can
+be told apart. Then: no process died, nothing non-finite was published, every payload that
+breaks the contract was counted as refused on /diagnostics, and the graph still moves.
+"""
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+import rclpy
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticArray
+from kickcatch_interfaces.action import MoveTo
+from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
+                                      MoveGoal, PiezoKickCommand, ProofMassPosition)
+from kickcatch_interfaces.srv import PlanTrajectory, ResetPlant
+from rclpy.action import ActionClient
+from rclpy.experimental import EventsExecutor
+from ros_helpers import DEEP, Spinner, wait_until
+
+from kickcatch_ros.contract import MAGNETIC as TOPICS
+from kickcatch_ros.launch import Graph, start_graph
+from kickcatch_ros.magnetic import piezo
+from kickcatch_ros.ros.convert import to_msg_time
+from kickcatch_ros.ros.qos import GOAL as GOAL_QOS
+from kickcatch_ros.ros.qos import STREAM as QOS
+
+pytestmark = pytest.mark.ros
+SEED = 20261218
+FUZZ = "fuzz"
+SPECIAL = (math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -5e-324, 0.0, -0.0)
+N_STREAM = 8000          # coil commands, kicks, positions, currents, goals
+MAX_OPEN = 5             # requests a fuzzing client keeps open per service
+
+
+class Draw:
+    """Seeded field generators."""
+
+    def __init__(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def pick(self, seq):
+        return seq[int(self.rng.integers(len(seq)))]
+
+    def real(self, typical=1.0):
+        r = self.rng.random()
+        if r < 0.5:
+            return float(self.pick(SPECIAL))
+        return float(typical * self.rng.standard_normal() * 10.0 ** int(self.rng.integers(-3, 4)))
+
+    def array(self, n_typical=2):
+        n = int(self.pick((0, 1, n_typical, n_typical, n_typical, 3, 7, 100_001 if
+                           self.rng.random() < 0.02 else 5)))
+        return [self.real() for _ in range(n)] if n < 1000 else [1.0] * n
+
+    def stamp_ns(self):
+        now = time.time_ns()
+        return int(self.pick((0, now, now - 10**6, now + 10**6, now + 3600 * 10**9,
+                              now - 10**9, int(self.rng.integers(0, 2**62)))))
+
+    def int32(self):
+        return int(self.pick((-2**31, -2, -1, 0, 1, 2, 7, 2**31 - 1)))
+
+
+def stamped(msg, d):
+    msg.header.stamp = to_msg_time(max(d.stamp_ns(), 0) % (2**31 * 10**9))
+    msg.header.frame_id = FUZZ
+    return msg
+
+
+def bad_coil(v):
+    return len(v) != 2 or not all(math.isfinite(x) for x in v)
+
+
+def bad_kick(k):
+    lo, hi = piezo.TIME_RANGE_S
+    if k.shape == PiezoKickCommand.SHAPE_DOUBLE_EXPONENTIAL:
+        vals = (k.peak_voltage, k.tau1, k.tau2)
+        return (not all(math.isfinite(v) for v in vals) or not lo <= k.tau1 <= hi
+                or not lo <= k.tau2 <= hi or k.tau2 < piezo.MIN_TAU_RATIO * k.tau1)
+    if k.shape == PiezoKickCommand.SHAPE_SAMPLES:
+        return (len(k.samples) > piezo.MAX_SAMPLES or not lo <= k.sample_period <= hi
+                or not all(math.isfinite(v) for v in k.samples)
+                or len(k.samples) * k.sample_period > piezo.MAX_SAMPLED_S)
+    return True
+
+
+class Fuzzer:
+    def __init__(self, ctx):
+        self.node = n = rclpy.create_node("fuzzer", context=ctx)
+        self.d = Draw(SEED)
+        self.pub = {"cmd": n.create_publisher(CoilVoltageCommand, TOPICS["coil_cmd"], QOS),
+                    "kick": n.create_publisher(PiezoKickCommand, TOPICS["kick_cmd"], QOS),
+                    "pos": n.create_publisher(ProofMassPosition, TOPICS["position"], QOS),
+                    "cur": n.create_publisher(CoilCurrents, TOPICS["currents"], QOS),
+                    "goal": n.create_publisher(MoveGoal, TOPICS["goal"], GOAL_QOS)}
+        self.reset = n.create_client(ResetPlant, TOPICS["reset"])
+        self.plan = n.create_client(PlanTrajectory, TOPICS["plan"])
+        self.action = ActionClient(n, MoveTo, TOPICS["move_to"])
+        self.seen = {k: [] for k in ("cmd", "kick", "pos", "cur", "truth", "diag")}
+        for key, typ, topic in (("cmd", CoilVoltageCommand, TOPICS["coil_cmd"]),
+                                ("kick", PiezoKickCommand, TOPICS["kick_cmd"]),
+                                ("pos", ProofMassPosition, TOPICS["position"]),
+                                ("cur", CoilCurrents, TOPICS["currents"]),
+                                ("truth", MagneticState, TOPICS["truth"]),
+                                ("diag", DiagnosticArray, "/diagnostics")):
+            n.create_subscription(typ, topic, self.seen[key].append, DEEP)
+        self.sent = dict.fromkeys(("cmd", "kick", "pos", "cur", "goal", "reset", "plan",
+                                   "move_to", "cancel"), 0)
+        self.bad = dict.fromkeys(("cmd", "kick", "reset", "plan", "move_to"), 0)
+        self.reset_futures, self.plan_futures, self.handles = [], [], []
+
+    @staticmethod
+    def open_requests(futures):
+        return sum(not f.done() for f in futures[-MAX_OPEN:])
+
+    # ----------------------------------------------------------- one message each
+    def coil(self):
+        v = self.d.array()
+        self.bad["cmd"] += bad_coil(v)
+        self.pub["cmd"].publish(stamped(CoilVoltageCommand(voltage=v), self.d))
+
+    def kick(self):
+        d = self.d
+        k = PiezoKickCommand(shape=int(d.pick((0, 0, 1, 1, 2, 255))), peak_voltage=d.real(50.0),
+                             tau1=abs(d.real(1e-4)), tau2=abs(d.real(2.5e-3)),
+                             sample_period=abs(d.real(1e-4)), samples=d.array(20))
+        if d.rng.random() < 0.5:
+            k.start_time = to_msg_time(max(d.stamp_ns(), 0) % (2**31 * 10**9))
+        self.bad["kick"] += bad_kick(k)
+        self.pub["kick"].publish(stamped(k, d))
+
+    def sensors(self):
+        d = self.d
+        pos = stamped(ProofMassPosition(position=d.real(2.5e-3)), d)
+        cur = stamped(CoilCurrents(current=d.array()), d)
+        if d.rng.random() < 0.5:
+            cur.header.stamp = pos.header.stamp      # a pair the controller may take
+        self.pub["pos"].publish(pos)
+        self.pub["cur"].publish(cur)
+
+    def goal_msg(self):
+        d = self.d
+        g = stamped(MoveGoal(goal_index=d.int32(), kick_voltage=d.real(20.0)), d)
+        g.start_time = to_msg_time(max(d.stamp_ns(), 0) % (2**31 * 10**9))
+        self.pub["goal"].publish(g)
+
+    def reset_request(self):
+        d = self.d
+        r = ResetPlant.Request(mode=int(d.pick((0, 1, 1, 2, 7, 255))),
+                               equilibrium_index=int(d.pick((0, 1, 2, 9, 2**32 - 1))))
+        self.bad["reset"] += r.mode not in (0, 1) or (r.mode == 1 and r.equilibrium_index > 1)
+        self.reset_futures.append(self.reset.call_async(r))
+
+    def plan_request(self):
+        """Only requests that break the documented bounds: a valid one costs seconds of IPOPT."""
+        d = self.d
+        while True:
+            r = PlanTrajectory.Request(
+                start_index=d.int32(), goal_index=d.int32(), start_height=d.real(1e-3),
+                goal_height=d.real(1e-3), has_initial_state=bool(d.rng.random() < 0.3),
+                initial_position=d.real(1e-3), initial_velocity=d.real(), kick_voltage=d.real(50),
+                initial_acceleration=d.real(), optimise_kick=bool(d.rng.random() < 0.2),
+                n_sigma=int(d.pick((33, 1000, 2**32 - 1))), w1=d.real(), w2=d.real())
+            self.bad["plan"] += 1
+            self.plan_futures.append(self.plan.call_async(r))
+            return
+
+    def move_goal(self, spin):
+        d = self.d
+        g = MoveTo.Goal(goal_index=d.int32(), kick_voltage=d.real(20.0))
+        v = g.kick_voltage
+        self.bad["move_to"] += (g.goal_index not in (-1, 0, 1)
+                                or not (math.isnan(v) or v == 0.0 or 0 < v <= 100.0))
+        self.handles.append(spin.call(self.action.send_goal_async, g))
+
+    def cancel_some(self, spin):
+        for fut in self.handles[-5:]:
+            if fut.done() and fut.result() is not None and fut.result().accepted:
+                spin.call(fut.result().cancel_goal_async)
+                self.sent["cancel"] += 1
+
+    # ----------------------------------------------------------------- the run
+    def run(self, spin):
+        """Stream messages at about 1000/s and requests between them."""
+        streams = ((self.coil, "cmd", 3), (self.kick, "kick", 1), (self.sensors, "pos", 2),
+                   (self.goal_msg, "goal", 1))
+        weights = np.array([w for *_, w in streams], float)
+        for i in range(N_STREAM):
+            fn, key, _ = streams[int(self.d.rng.choice(len(streams), p=weights / weights.sum()))]
+            fn()
+            self.sent[key] += 1
+            if key == "pos":
+                self.sent["cur"] += 1
+            if i % 4 == 0:
+                self.requests(spin, 1)
+            if i % 20 == 0:
+                time.sleep(0.02)
+
+    def requests(self, spin, n):
+        """A client keeps a few requests open per service (below the services' keep-last
+        10: a request beyond that is dropped by DDS before any node sees it)."""
+        for _ in range(n):
+            r = self.d.rng.random()
+            if r < 0.55:
+                if self.open_requests(self.reset_futures) < MAX_OPEN:
+                    self.reset_request()
+                    self.sent["reset"] += 1
+            elif r < 0.6:
+                if self.open_requests(self.plan_futures) < MAX_OPEN:
+                    self.plan_request()
+                    self.sent["plan"] += 1
+            elif r < 0.95:
+                self.move_goal(spin)
+                self.sent["move_to"] += 1
+            else:
+                self.cancel_some(spin)
+
+    def status(self, name):
+        st = [s for a in self.seen["diag"] for s in a.status if s.name == name]
+        return {kv.key: kv.value for kv in st[-1].values} if st else {}
+
+
+def graph_own(msgs):
+    return [m for m in msgs if m.header.frame_id != FUZZ]
+
+
+def finite(values):
+    return all(math.isfinite(float(v)) for v in values)
+
+
+def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_refusal():
+    env = dict(os.environ)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    fz = Fuzzer(ctx)
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(fz.node)
+    spin = Spinner(ex)
+    try:
+        with Graph(env, echo=False) as g:
+            start_graph(g, "magnetic", lockstep=False)
+            assert fz.action.wait_for_server(timeout_sec=90.0)
+            assert fz.reset.wait_for_service(timeout_sec=60.0)
+            assert fz.plan.wait_for_service(timeout_sec=60.0)
+            assert wait_until(lambda: all(p.get_subscription_count() > 0
+                                          for p in fz.pub.values()), 60.0)
+            assert wait_until(lambda: fz.status("plant_simulator: commands")
+                              and fz.status("magnetic_controller: loop")
+                              and fz.status("trajectory_planner: requests"), 60.0)
+            plant0 = counts(fz.status("plant_simulator: commands"))
+            ctl0 = counts(fz.status("magnetic_controller: loop"))
+            plan0 = counts(fz.status("trajectory_planner: requests"))
+            fz.run(spin)
+            total = sum(fz.sent.values())
+            assert total >= 10_000, fz.sent
+
+            def refused_all():
+                p = delta(fz.status("plant_simulator: commands"), plant0)
+                c = delta(fz.status("magnetic_controller: loop"), ctl0)
+                q = delta(fz.status("trajectory_planner: requests"), plan0)
+                return (p.get("rejected_length", 0) + p.get("rejected_nonfinite", 0)
+                        + p.get("rejected_stale", 0) >= fz.bad["cmd"]
+                        and p.get("kicks_rejected", 0) >= fz.bad["kick"]
+                        and p.get("requests_refused", 0) >= fz.bad["reset"]
+                        and q.get("refused", 0) >= fz.bad["plan"]
+                        and c.get("rejected_goals", 0) >= fz.bad["move_to"])
+            assert wait_until(refused_all, 120.0), (
+                fz.sent, fz.bad, delta(fz.status("plant_simulator: commands"), plant0),
+                delta(fz.status("magnetic_controller: loop"), ctl0),
+                delta(fz.status("trajectory_planner: requests"), plan0))
+            print("fuzz:", fz.sent, "contract-breaking:", fz.bad,
+                  "plant:", delta(fz.status("plant_simulator: commands"), plant0),
+                  "controller:", delta(fz.status("magnetic_controller: loop"), ctl0),
+                  "planner:", delta(fz.status("trajectory_planner: requests"), plan0))
+            assert all(n.proc.poll() is None for n in g.nodes), \
+                [(n.name, n.lines[-5:]) for n in g.nodes if n.proc.poll() is not None]
+            # every service request was answered
+            assert wait_until(lambda: all(f.done() for f in fz.reset_futures + fz.plan_futures),
+                              120.0)
+            # nothing non-finite from the graph itself
+            cmds = graph_own(fz.seen["cmd"])
+            assert len(cmds) > 1000
+            assert all(len(c.voltage) == 2 and finite(c.voltage) for c in cmds)
+            assert all(finite((k.peak_voltage, k.tau1, k.tau2)) for k in graph_own(fz.seen["kick"]))
+            assert all(finite([m.position]) for m in graph_own(fz.seen["pos"]))
+            assert all(len(m.current) == 2 and finite(m.current) for m in graph_own(fz.seen["cur"]))
+            assert len(fz.seen["truth"]) > 1000
+            assert all(finite([t.position, t.velocity, t.piezo_voltage, *t.current,
+                               *t.coil_voltage]) for t in fz.seen["truth"])
+            assert all(0.0 <= t.piezo_voltage <= 100.0 for t in fz.seen["truth"])
+            # and the graph still works: a planned move from the lower well to the rest
+            assert settle_in_well(fz, spin, 0)
+            fut = spin.call(fz.action.send_goal_async, MoveTo.Goal(goal_index=MoveTo.Goal.REST,
+                                                                   kick_voltage=math.nan))
+            assert wait_until(fut.done, 30.0) and fut.result().accepted
+            res = spin.call(fut.result().get_result_async)
+            assert wait_until(res.done, 180.0)
+            assert res.result().status == GoalStatus.STATUS_SUCCEEDED, res.result().result.message
+    finally:
+        spin.stop()
+        fz.node.destroy_node()
+        ctx.shutdown()
+
+
+def settle_in_well(fz, spin, index):
+    """Reset the plant into well ``index`` once no fuzzed goal runs any more."""
+    for fut in fz.handles:
+        if fut.done() and fut.result() is not None and fut.result().accepted:
+            spin.call(fut.result().cancel_goal_async)
+    end = time.monotonic() + 120.0
+    while time.monotonic() < end:
+        if fz.status("magnetic_controller: loop").get("mode") == "rest":
+            break
+        time.sleep(0.2)
+    fut = fz.reset.call_async(ResetPlant.Request(mode=1, equilibrium_index=index))
+    if not (wait_until(fut.done, 30.0) and fut.result().success):
+        return False
+    time.sleep(1.0)                  # the observer converges on the new state
+    return True
+
+
+def counts(values):
+    return {k: int(v) for k, v in values.items() if v.lstrip("-").isdigit()}
+
+
+def delta(now, before):
+    return {k: v - before.get(k, 0) for k, v in counts(now).items()}
