@@ -26,6 +26,8 @@ from kickcatch_ros.launch import Graph, node_args, realtime_cores, start_graph
 from kickcatch_ros.rosenv import isolated_env
 
 WARMUP_S = 3.0
+CASES = {"plain": {}, "unpinned": {"pinned": False}, "recorder": {"record": True},
+         "plant-only": {"controller": False}}
 
 
 def _values(status) -> dict[str, str]:
@@ -33,10 +35,11 @@ def _values(status) -> dict[str, str]:
 
 
 def run_case(seconds: float, record: bool = False, controller: bool = True,
-             pinned: bool = True) -> dict:
+             pinned: bool = True, plant_extra=()) -> dict:
     """One real-time run; figures over a window of ``seconds`` after warm-up.
 
-    ``pinned``: the launcher's default cores (plant 0, controller 1), else unpinned."""
+    ``pinned``: the launcher's default cores (plant 0, controller 1), else unpinned;
+    ``plant_extra``: more ``name:=value`` overrides of the plant."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from kickcatch_interfaces.msg import ProofMassPosition
@@ -74,7 +77,7 @@ def run_case(seconds: float, record: bool = False, controller: bool = True,
         pin = realtime_cores if pinned else (lambda _name: ())
         g.start("plant", "plant_simulator", node_args(
             "magnetic", "plant_simulator.yaml", env,
-            overrides=[*pin("plant_simulator"), "clock_mode:=realtime"]))
+            overrides=[*pin("plant_simulator"), "clock_mode:=realtime", *plant_extra]))
         if controller:
             g.start("controller", "magnetic_controller", node_args(
                 "magnetic", "magnetic_controller.yaml", env,
@@ -86,14 +89,26 @@ def run_case(seconds: float, record: bool = False, controller: bool = True,
         t_end = time.monotonic() + WARMUP_S + seconds
         while time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.05)
+        g.stop()
+        in_bag = bag_positions(Path(bagdir) / "bag") if record else None
     ex.shutdown()
     ctx.shutdown()
     out = summarise(diags, arrivals, seconds)
+    if in_bag is not None and diags:
+        # the whole run: every position the plant published (its counter at the last report,
+        # a few samples short of the end) against the recorded ones
+        out["bag_fraction"] = in_bag / max(int(diags[-1][1].get("published", "0")), 1)
     if ctrl:
         out |= {k: float(ctrl[-1][k]) for k in ("sample_age_p50_ms", "sample_age_p99_ms")
                 if k in ctrl[-1]}
         out["controller_dropped"] = int(ctrl[-1].get("dropped", "0"))
     return out
+
+
+def bag_positions(bag_dir: Path) -> int:
+    """magnetic/position messages in the recorded bag."""
+    from kickcatch_ros.bag import Bag
+    return sum(1 for _ in Bag(bag_dir).messages(["/magnetic/position"]))
 
 
 def tour_runs(runs: int, library: Path, lockstep: bool = False, extra=()) -> dict:
@@ -157,7 +172,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--cases", nargs="*", default=["plain", "unpinned", "recorder"],
-                    choices=["plain", "unpinned", "recorder", "plant-only", "none"])
+                    choices=list(CASES) + ["none"])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--tours", type=int, default=0, help="also run the real-time tour N times")
     ap.add_argument("--library", default="out/bench/library_setup1.npz")
@@ -180,8 +195,7 @@ def main() -> int:
     for case in args.cases:
         if case == "none":
             continue
-        res[case] = run_case(args.seconds, record=case == "recorder",
-                             controller=case != "plant-only", pinned=case != "unpinned")
+        res[case] = run_case(args.seconds, **CASES[case])
     loops = {k: v for k, v in res.items() if k != "tour"}
     print("real time, 2 kHz, defaults      pub/s  sub Hz  applied  overruns  stale  "
           "cmd age p50/p99 ms  sample age p50/p99 ms")
@@ -192,7 +206,8 @@ def main() -> int:
         print(f"  {case:<28}{r['published_per_s']:6.0f} {r['subscriber_hz']:7.0f} "
               f"{100 * r['applied_fraction']:7.1f}% {r['overruns']:9d} {r['rejected_stale']:6d} "
               f"{r['command_age_p50_ms']:9.3f} {r['command_age_p99_ms']:6.3f} "
-              f"{r.get('sample_age_p50_ms', float('nan')):12.3f} {r.get('sample_age_p99_ms', float('nan')):6.3f}")
+              f"{r.get('sample_age_p50_ms', float('nan')):12.3f} {r.get('sample_age_p99_ms', float('nan')):6.3f}"
+              + (f"  in bag {100 * r['bag_fraction']:.1f}%" if "bag_fraction" in r else ""))
     if args.json:
         print(json.dumps(res))
     return 0
