@@ -145,6 +145,9 @@ GRAPHS = {
                ("sphere_controller", "sphere_controller", "sphere_controller.yaml")],
 }
 BACKGROUND = {"trajectory_planner"}   # nodes started at a lower priority in real time
+# real-time defaults of a graph's plant (a -p override wins): the full sphere model costs
+# ~0.4 s of CPU per kick, far more than its 1 ms sample, so real time uses the eq. (52) table
+REALTIME_PLANT = {"sphere": ("sphere.fidelity:=discrete",)}
 SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml", "sphere": "sphere_actuator.yaml"}
 
 
@@ -179,6 +182,8 @@ def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrid
     mode = "lockstep" if lockstep else "realtime"
     for node_name, exe, own, *fixed in GRAPHS[name]:
         pinned = () if lockstep else realtime_cores(node_name)
+        if not lockstep and node_name == "plant_simulator":
+            pinned += REALTIME_PLANT.get(name, ())
         ov = [*(fixed[0] if fixed else ()), *pinned, *overrides]
         ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
                   else f"use_sim_time:={'true' if lockstep else 'false'}")

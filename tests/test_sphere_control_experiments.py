@@ -92,3 +92,17 @@ def test_graph_run_gives_the_same_kicks_as_the_in_process_run(table):
         for key in ("action", "u_k", "t_decision", "t_settled", "phi_after_deg", "psi_pred_deg"):
             assert x[key] == y[key], (key, x, y)
     assert a["samples"] == b["samples"] and a["tracking_mse"] == b["tracking_mse"]
+
+
+def test_realtime_graph_run_kicks_about_as_often_as_lock_step(table):
+    """Real time (plant on its wall-clock time base at 1 kHz, discrete fidelity, pinned as the
+    launcher pins it): every pulse program the controller sends is accepted, and it rests at
+    the setpoint with at most two kicks more than lock-step (measured: 5 against 4)."""
+    from kickcatch_ros.ros.sphere_graph_run import run_graph
+    spec = ce.RunSpec("extended", "extended", 0.05, 0.0, 1.5, table=table)
+    lock, real = run_graph(spec), run_graph(spec, realtime=True)
+    assert real["rejected"] == [] and real["stalls"] == []
+    assert 1 <= len(real["kicks"]) <= len(lock["kicks"]) + 2, (len(real["kicks"]), len(lock["kicks"]))
+    assert ce.converged_after(real, 0.05) is not None
+    assert real["kicks"][-1]["phi_after_deg"] <= 0.05
+    assert real["samples"] > 0.5 * 1.5 * 1000     # the probe saw the stream, not a trickle

@@ -27,7 +27,7 @@ from kickcatch_interfaces.msg import SphereKick, SphereReference
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from kickcatch_ros.launch import Graph, node_args
+from kickcatch_ros.launch import Graph, node_args, realtime_cores
 from kickcatch_ros.ros.convert import from_msg_time
 from kickcatch_ros.contract import SPHERE as TOPICS
 from kickcatch_ros.ros.qos import REFERENCE as REFERENCE_QOS
@@ -49,13 +49,14 @@ def _p(name: str, value) -> str:
     return f"{name}:={value}"
 
 
-def _reference_msg(spec: RunSpec) -> SphereReference:
+def _reference_msg(spec: RunSpec, t0_ns: int = 0) -> SphereReference:
+    """The run's reference; its start at ``t0_ns`` + start_s (0: plant time, lock-step)."""
     ref = spec.reference
     msg = SphereReference(normal=[Vector3(x=float(n[0]), y=float(n[1]), z=float(n[2]))
                                   for n in ref.normals])
     if len(ref.times) > 1:
         msg.t = [float(t) for t in ref.times]
-    ns = round(ref.start_s * 1e9)
+    ns = t0_ns + round(ref.start_s * 1e9)
     msg.start_time.sec, msg.start_time.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
     return msg
 
@@ -103,12 +104,17 @@ def _wait(cond, timeout: float, what: str, node=None) -> None:
 
 
 def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float = 600.0,
-              trace_every: int = 10, before_plant=None) -> dict:
+              trace_every: int = 10, before_plant=None, realtime: bool = False) -> dict:
     """Run ``spec`` through the graph; the same result keys as control_experiments.run.
 
     ``before_plant()``: called once the controller runs, before the plant starts and before
     plant time begins, e.g. to wait until a recorder has matched the controller.
+    ``realtime``: the plant on its wall-clock time base and the controller on ROS time, pinned
+    as the launcher pins them; the run starts when the probe sends the reference (times in
+    the result count from then) and lasts ``duration_s`` of wall time.
     """
+    if realtime:
+        return _run_realtime(spec, env, timeout_s, trace_every)
     wall = time.perf_counter()
     env = isolated_env(env, keep_domain=True)
     # the probe lives in this process: the same domain and localhost discovery as the nodes
@@ -119,17 +125,12 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
     tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
     probe = _Probe(ctx)
     try:
-        ctl_over = [_p("use_sim_time", True), _p("wait_for_reference", True),
-                    _p("reference", spec.reference.at(0.0).tolist())]
-        ctl_over += [_p(k, v) for k, v in spec.controller_params().items()]
-        if spec.state is not None:
-            path = Path(tmp.name) / "state.json"
-            path.write_text(json.dumps(spec.state))
-            ctl_over += [_p("state_file", str(path)), _p("load_state", True)]
         # a generous handshake: a stalled controller must not let the plant step without it
         # the first sample is offered again every 2 s until answered (the probe may match late)
-        plant_over = [_p("clock_mode", "lockstep"), _p("lockstep.handshake_timeout_s", 2.0)]
-        plant_over += [_p(k, v) for k, v in spec.plant_params().items()]
+        ctl_over, plant_over = _overrides(
+            spec, Path(tmp.name), [_p("use_sim_time", True),
+                                   _p("reference", spec.reference.at(0.0).tolist())],
+            [_p("clock_mode", "lockstep"), _p("lockstep.handshake_timeout_s", 2.0)])
         with Graph(env, echo=False) as g:
             # plant time starts only when the controller has the reference, which the probe
             # sends once it sees the plant's first sample: nothing of the run is missed
@@ -157,16 +158,68 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
     return _result(spec, probe, rejected, end_ns, trace_every, time.perf_counter() - wall)
 
 
+def _overrides(spec: RunSpec, tmp: Path, ctl_mode: list[str], plant_mode: list[str]):
+    """(controller, plant) -p overrides of ``spec`` after each node's clock-mode ones."""
+    ctl = [*ctl_mode, _p("wait_for_reference", True)]
+    ctl += [_p(k, v) for k, v in spec.controller_params().items()]
+    if spec.state is not None:
+        path = tmp / "state.json"
+        path.write_text(json.dumps(spec.state))
+        ctl += [_p("state_file", str(path)), _p("load_state", True)]
+    return ctl, [*plant_mode, *(_p(k, v) for k, v in spec.plant_params().items())]
+
+
+def _run_realtime(spec: RunSpec, env, timeout_s: float, trace_every: int) -> dict:
+    """run_graph in real time; see there."""
+    wall = time.perf_counter()
+    env = isolated_env(env, keep_domain=True)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                           "AMENT_PREFIX_PATH") if k in env})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
+    probe = _Probe(ctx)
+    try:
+        ctl_over, plant_over = _overrides(
+            spec, Path(tmp.name), [_p("use_sim_time", False), *realtime_cores("sphere_controller")],
+            [_p("clock_mode", "realtime"), *realtime_cores("plant_simulator")])
+        with Graph(env, echo=False) as g:
+            ctl = g.start("sphere_controller", "sphere_controller",
+                          node_args("sphere", "sphere_controller.yaml", g.env, (), ctl_over))
+            plant = g.start("plant_simulator", "plant_simulator",
+                            node_args("sphere", "plant_simulator.yaml", g.env, (), plant_over))
+            _wait(lambda: len(probe.normals) > 100 and probe.pub_ref.get_subscription_count(),
+                  120.0, "the plant's samples and the controller", plant)
+            time.sleep(1.0)        # the controller meets the plant's topics too
+            t0 = time.time_ns()
+            probe.pub_ref.publish(_reference_msg(spec, t0))
+            time.sleep(spec.duration_s)
+            for node in (ctl, plant):
+                if node.proc.poll() is not None:
+                    raise GraphRunError(f"{node.name} exited: " + " | ".join(node.lines[-8:]))
+            rejected = [ln for ln in plant.lines if "pulse program rejected" in ln]
+            timing = [ln for ln in plant.lines if "stalled" in ln]
+    finally:
+        probe.close()
+        rclpy.shutdown(context=ctx)
+        tmp.cleanup()
+    probe.normals = [(ns - t0, n) for ns, n in probe.normals if ns >= t0]
+    end_ns = round(spec.duration_s * 1e9)
+    out = _result(spec, probe, rejected, end_ns, trace_every, time.perf_counter() - wall, t0)
+    return out | {"via": "ros graph, real time", "stalls": timing}
+
+
 def _result(spec: RunSpec, probe: _Probe, rejected: list[str], end_ns: int, trace_every: int,
-            wall: float) -> dict:
+            wall: float, t0: int = 0) -> dict:
+    """``t0``: the stamp (ns) plant time 0 of the run corresponds to (real time)."""
     samples = sorted({ns: n for ns, n in probe.normals if ns < end_ns}.items())
-    kicks = [_kick_record(m) for m in probe.kicks
-             if m.kick and from_msg_time(m.header.stamp) < end_ns]
+    kicks = [_kick_record(m, t0) for m in probe.kicks
+             if m.kick and t0 <= from_msg_time(m.header.stamp) < t0 + end_ns]
     dt = (samples[1][0] - samples[0][0]) * 1e-9 if len(samples) > 1 else math.nan
     loop_wall = probe.walls[-1] - probe.walls[0] if len(probe.walls) > 1 else math.nan
     return tracking_result(spec, samples, trace_every) | {
         "kicks": kicks, "dt": dt, "rejected": rejected, "state": None,
-        "kick_running_at_end": _running_at_end(probe, end_ns), "wall_s": wall,
+        "kick_running_at_end": _running_at_end(probe, t0 + end_ns), "wall_s": wall,
         "via": "ros graph", "loop_wall_s": loop_wall}
 
 
@@ -178,10 +231,11 @@ def _running_at_end(probe: _Probe, end_ns: int) -> bool:
                for m in probe.kicks if m.kick)
 
 
-def _kick_record(m: SphereKick) -> dict:
+def _kick_record(m: SphereKick, t0: int = 0) -> dict:
+    """One kick as control_experiments.run reports it; times in s from ``t0`` (ns)."""
     v = lambda x: [x.x, x.y]  # noqa: E731
-    return {"index": m.index, "t_decision": from_msg_time(m.decision_time) * 1e-9,
-            "t_settled": from_msg_time(m.header.stamp) * 1e-9, "action": m.action,
+    return {"index": m.index, "t_decision": (from_msg_time(m.decision_time) - t0) * 1e-9,
+            "t_settled": (from_msg_time(m.header.stamp) - t0) * 1e-9, "action": m.action,
             "u_k": m.intensity, "mode": m.mode, "phi_before_deg": math.degrees(m.phi),
             "phi_after_deg": math.degrees(m.phi_after),
             "psi_target_deg": math.degrees(m.psi_target),
