@@ -4,7 +4,7 @@ import signal
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: F401  (ROS is no option here: a missing rclpy fails the suite)
 from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from ros_helpers import wait_until  # noqa: E402

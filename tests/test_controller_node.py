@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from kickcatch_interfaces.msg import CoilCurrents, CoilVoltageCommand, ProofMassPosition  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -47,16 +47,27 @@ def spin_for(ex, seconds):
         ex.spin_once(timeout_sec=0.005)
 
 
-@pytest.fixture
-def rig(ros_context):
-    node = MagneticControllerNode(context=ros_context, parameter_overrides=[
-        Parameter("stale_timeout_s", value=0.05)])
-    fake = FakeSensors(ros_context)
-    ex = SingleThreadedExecutor(context=ros_context)
+def make_rig(ctx, sim_time):
+    node = MagneticControllerNode(context=ctx, parameter_overrides=[
+        Parameter("use_sim_time", value=sim_time)])
+    fake = FakeSensors(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(fake.node)
     spin_for(ex, 0.3)  # discovery
     return node, fake, ex
+
+
+@pytest.fixture
+def rig(ros_context):
+    """Under sim time (lock-step): stamps are plant time, however slowly the test sends them."""
+    return make_rig(ros_context, True)
+
+
+@pytest.fixture
+def rt_rig(ros_context):
+    """Real time at the defaults: samples must carry current ROS-time stamps."""
+    return make_rig(ros_context, False)
 
 
 def test_one_command_per_sample_stamped_like_the_measurement(rig):
@@ -142,10 +153,10 @@ def test_nonfinite_measurement_gives_zero_volts(rig):
     assert fake.cmds and all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
 
 
-def test_stale_sensor_data_zero_the_coils_and_report_error(rig):
-    node, fake, ex = rig
-    for k in range(10):
-        fake.sample(k * 500_000)
+def test_stale_sensor_data_zero_the_coils_and_report_error(rt_rig):
+    node, fake, ex = rt_rig
+    for _ in range(10):
+        fake.sample(time.time_ns() // 500_000 * 500_000)
         spin_for(ex, 0.005)
     n = len(fake.cmds)
     spin_for(ex, 0.8)                               # > stale_timeout_s, then the 2 Hz report
@@ -156,11 +167,50 @@ def test_stale_sensor_data_zero_the_coils_and_report_error(rig):
     assert errors and "stale" in errors[-1].message
 
 
+def test_real_time_samples_stamped_far_from_now_are_not_controlled(rt_rig):
+    """A sample stamped more than stale_timeout_s (0.1 s) before or after now (a plant on
+    another clock, a replayed or forged stamp) is counted and not controlled."""
+    node, fake, ex = rt_rig
+    now = time.time_ns() // 500_000 * 500_000
+    for stamp in (now - 1_000_000_000, now + 3600 * 1_000_000_000, 500_000):
+        fake.sample(stamp)
+        spin_for(ex, 0.02)
+    assert node.steps == 0 and node.loop.not_current == 3
+    fake.sample(time.time_ns() // 500_000 * 500_000)
+    end = time.monotonic() + 10.0
+    while node.steps == 0 and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    assert node.steps == 1
+
+
 def test_goal_away_from_a_resting_position_is_refused(rig):
+    """A MoveTo goal while the mass hangs between wells (3.8 mm) is accepted, then aborted
+    with the reason; nothing moves (the coils stay at 0 V)."""
+    from action_msgs.msg import GoalStatus
+    from kickcatch_interfaces.action import MoveTo
+    from rclpy.action import ActionClient
     node, fake, ex = rig
     assert node.resting_label(2.5086e-3) == pytest.approx(node.stable[0])
     assert node.resting_label(0.0) == "rest"
-    assert node.resting_label(3.8e-3) is None
+    client = ActionClient(fake.node, MoveTo, TOPICS["move_to"])
+    for k in range(30):
+        fake.sample(k * 500_000, z=3.8e-3)
+        spin_for(ex, 0.002)
+    assert spin_until(ex, lambda: node.steps >= 30 and client.server_is_ready(), 10.0)
+    sent = client.send_goal_async(MoveTo.Goal(goal_index=1, kick_voltage=math.nan))
+    assert spin_until(ex, sent.done, 10.0) and sent.result().accepted
+    result = sent.result().get_result_async()
+    assert spin_until(ex, result.done, 10.0)
+    assert result.result().status == GoalStatus.STATUS_ABORTED
+    assert "not at a resting position" in result.result().result.message
+    assert all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
+
+
+def spin_until(ex, cond, timeout):
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
 
 
 def test_bad_library_file_is_a_clear_error(ros_context, tmp_path):

@@ -12,7 +12,7 @@ import signal
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from kickcatch_interfaces.action import MoveTo  # noqa: E402
 from kickcatch_interfaces.srv import ResetPlant  # noqa: E402

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 # The events executor keeps up with kHz topics in one Python process; the default does not.
 from rclpy.experimental import EventsExecutor  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402

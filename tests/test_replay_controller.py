@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from kickcatch_interfaces.msg import MoveGoal  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402

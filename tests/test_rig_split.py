@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: F401  (ROS is no option here: a missing rclpy fails the suite)
 from test_bag import by_stamp, has_lines, plant_args, recorder_args, ros_args  # noqa: E402
 from test_replay_controller import library  # noqa: E402,F401  (fixture)
 

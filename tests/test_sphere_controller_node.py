@@ -17,7 +17,7 @@ import os
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Vector3, Vector3Stamped  # noqa: E402
 from kickcatch_interfaces.msg import (BeamVoltageCommand, PulseProgram, SphereKick,  # noqa: E402

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
 from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereState  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
