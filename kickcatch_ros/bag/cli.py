@@ -10,8 +10,11 @@
 (``recorder``, ``replayer``), as ``kickcatch run`` does; their last stdout
 line is a JSON summary (per-topic counters). The other commands print a
 report; with ``--json`` the last stdout line is one JSON object. A damaged
-bag is an error naming the file and the problem; ``--recover`` reads what
-is readable instead.
+bag is an error naming the file and the problem, one stderr line
+``kickcatch bag: error: ...``: exit 2 if metadata.yaml is not valid rosbag2
+metadata (not UTF-8 YAML, a field of the wrong type), else exit 1;
+``--recover`` reads what is readable instead (a corrupt metadata.yaml is
+then ignored: topics and counts come from the MCAP splits).
 """
 from __future__ import annotations
 
@@ -72,8 +75,11 @@ def _open(a: argparse.Namespace):
 
 
 def _fail(exc: Exception) -> int:
-    print(f"error: {exc}", file=sys.stderr)
-    return 1
+    """Report ``exc`` in one line; exit 2 for an invalid metadata.yaml, else 1."""
+    from kickcatch_ros.bag.reader import BagMetadataError
+
+    print(f"kickcatch bag: error: {exc}", file=sys.stderr)
+    return 2 if isinstance(exc, BagMetadataError) else 1
 
 
 def cmd_info(a: argparse.Namespace) -> int:
@@ -93,7 +99,8 @@ def cmd_info(a: argparse.Namespace) -> int:
         r = info["rebuilt"]
         print(f"Rebuilt {r['bag']}/metadata.yaml: {r['message_count']} messages in "
               f"{len(r['files'])} files; recovered copies: "
-              f"{[f['to'] for f in r['recovered_files']] or 'none needed'}")
+              f"{[f['to'] for f in r['recovered_files']] or 'none needed'}; old metadata.yaml "
+              f"kept as {r['old_metadata'] or '(none)'}")
     if a.json:
         print(json.dumps(info))
     return 0
@@ -161,7 +168,10 @@ def add_subcommands(subparsers) -> None:
     rec.add_argument("--discovery-period", type=float, default=0.1,
                      help="s between searches for new topics")
     rec.add_argument("--duration", type=float, default=0.0,
-                     help="s wall to record, then close (0 = until Ctrl-C / SIGTERM)")
+                     help="s wall to record, then close, counted from the first message "
+                          "written (the recorder is subscribed and a message came; with "
+                          "--use-sim-time the first after /clock); messages that reach the "
+                          "recorder later are not written (0 = until Ctrl-C / SIGTERM)")
     rec.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",
                      help="more ROS arguments, last, e.g. --ros-args -p qos_depth:=5000")
     rec.set_defaults(func=cmd_record)

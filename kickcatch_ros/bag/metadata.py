@@ -14,6 +14,7 @@ writes them for its MCAP plugin.
 """
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,35 +105,132 @@ def write(bag_dir: Path, doc: dict) -> Path:
 
 
 class MetadataError(ValueError):
-    """metadata.yaml is missing fields or is not rosbag2 metadata."""
+    """metadata.yaml is missing fields or is not rosbag2 metadata (one line: file, field, why)."""
+
+
+REQUIRED = {"version": int, "storage_identifier": str, "duration": dict, "starting_time": dict,
+            "message_count": int, "topics_with_message_count": list,
+            "relative_file_paths": list}
+OPTIONAL = {"ros_distro": str, "custom_data": dict}
+_KIND = {int: "an integer", str: "a string", list: "a list", dict: "a mapping"}
+COUNTERS = "kickcatch_ros.counters"   # custom_data key: the recorder's JSON counters
 
 
 def read(bag_dir: Path) -> dict:
-    """Parse and check ``<bag_dir>/metadata.yaml``; return its bagfile information."""
+    """Parse and check ``<bag_dir>/metadata.yaml``; return its bagfile information.
+
+    Raises ``FileNotFoundError`` if it is missing and :class:`MetadataError`
+    if it is not UTF-8 YAML, lacks a required field, or a field the reader
+    uses has the wrong type (see :func:`check`).
+    """
     path = Path(bag_dir) / FILE_NAME
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise MetadataError(f"{path}: not valid YAML: {exc}") from exc
+    doc = _parse(path)
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     if not isinstance(info, dict):
         raise MetadataError(f"{path}: no 'rosbag2_bagfile_information' mapping")
-    need = ("version", "storage_identifier", "duration", "starting_time", "message_count",
-            "topics_with_message_count", "relative_file_paths")
-    missing = [k for k in need if k not in info]
+    missing = [k for k in REQUIRED if k not in info]
     if missing:
         raise MetadataError(f"{path}: missing {missing}")
+    check(path, info)
     return info
 
 
+def _parse(path: Path):
+    """The YAML document of ``path``; MetadataError if unreadable, not UTF-8 or not YAML."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise MetadataError(f"{path}: cannot be read ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MetadataError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                            f"{exc.start}), so not rosbag2 metadata") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MetadataError(f"{path}: not valid YAML ({bagqos.yaml_problem(exc)})") from None
+    except RecursionError:
+        raise MetadataError(f"{path}: not valid YAML (nested too deep)") from None
+
+
+def _typed(path: Path, where: str, value, kind: type):
+    """``value`` if it is of ``kind`` (an int is never a bool), else MetadataError."""
+    if isinstance(value, kind) and not (kind is int and isinstance(value, bool)):
+        return value
+    if value is None:
+        raise MetadataError(f"{path}: {where} is missing ({_KIND[kind]} expected)")
+    raise MetadataError(f"{path}: {where} is {bagqos.shown(value)}, not {_KIND[kind]}")
+
+
+def _count(path: Path, where: str, value) -> int:
+    """``value`` if it is an integer >= 0 (a message count or ns), else MetadataError."""
+    if _typed(path, where, value, int) < 0:
+        raise MetadataError(f"{path}: {where} is {value}, not a count >= 0")
+    return value
+
+
+def check(path: Path, info: dict) -> None:
+    """Check the type of every field the reader uses; MetadataError names the first bad one."""
+    for key, kind in REQUIRED.items():
+        _typed(path, key, info[key], kind)
+    for key, kind in OPTIONAL.items():
+        if info.get(key) is not None:
+            _typed(path, key, info[key], kind)
+    _count(path, "message_count", info["message_count"])
+    _count(path, "duration.nanoseconds", info["duration"].get("nanoseconds"))
+    _count(path, "starting_time.nanoseconds_since_epoch",
+           info["starting_time"].get("nanoseconds_since_epoch"))
+    for i, name in enumerate(info["relative_file_paths"]):
+        if not _typed(path, f"relative_file_paths[{i}]", name, str):
+            raise MetadataError(f"{path}: relative_file_paths[{i}] is empty")
+    for i, entry in enumerate(info["topics_with_message_count"]):
+        _check_topic(path, f"topics_with_message_count[{i}]", entry)
+    _check_counters(path, (info.get("custom_data") or {}).get(COUNTERS))
+
+
+def _check_topic(path: Path, where: str, entry) -> None:
+    """One ``topics_with_message_count`` entry: names, types, count and offered QoS."""
+    _typed(path, where, entry, dict)
+    tm = _typed(path, f"{where}.topic_metadata", entry.get("topic_metadata"), dict)
+    for key in ("name", "type"):
+        _typed(path, f"{where}.topic_metadata.{key}", tm.get(key), str)
+    for key in ("type_description_hash", "serialization_format"):
+        if tm.get(key) is not None:
+            _typed(path, f"{where}.topic_metadata.{key}", tm[key], str)
+    _count(path, f"{where}.message_count", entry.get("message_count", 0))
+    try:
+        bagqos.from_yaml(tm.get("offered_qos_profiles"))
+    except bagqos.QosError as exc:
+        raise MetadataError(f"{path}: {where}.topic_metadata.offered_qos_profiles: {exc}") from None
+
+
+def _check_counters(path: Path, raw) -> None:
+    """The recorder's counters: JSON ``{topic: {received: int, written: int}}``, if present."""
+    if raw is None:
+        return
+    where = f"custom_data.{COUNTERS}"
+    try:
+        counters = json.loads(_typed(path, where, raw, str))
+    except json.JSONDecodeError as exc:
+        raise MetadataError(f"{path}: {where}: not valid JSON ({exc.msg} at offset "
+                            f"{exc.pos})") from None
+    for topic, c in _typed(path, where, counters, dict).items():
+        c = _typed(path, f"{where}[{topic!r}]", c, dict)
+        for key in ("received", "written"):
+            _count(path, f"{where}[{topic!r}].{key}", c.get(key))
+
+
 def topics_from(info: dict) -> list[TopicInfo]:
-    """TopicInfo list of a parsed bagfile information mapping (any version >= 4)."""
+    """TopicInfo list of a parsed, checked (:func:`read`) bagfile information mapping."""
     out = []
     for entry in info.get("topics_with_message_count") or []:
         tm = entry["topic_metadata"]
         out.append(TopicInfo(name=tm["name"], type=tm["type"],
-                             type_hash=tm.get("type_description_hash", ""),
+                             type_hash=tm.get("type_description_hash") or "",
                              offered_qos=bagqos.from_yaml(tm.get("offered_qos_profiles")),
-                             serialization_format=tm.get("serialization_format", "cdr"),
-                             message_count=int(entry.get("message_count", 0))))
+                             serialization_format=tm.get("serialization_format") or "cdr",
+                             message_count=entry.get("message_count", 0)))
     return out

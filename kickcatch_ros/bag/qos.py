@@ -58,17 +58,55 @@ def policy_name(table: tuple[str, ...], value: Any) -> str:
         return "unknown"
 
 
+class QosError(ValueError):
+    """An ``offered_qos_profiles`` value that is not a list of QoS profiles."""
+
+
+def shown(value: Any) -> str:
+    """A value for an error message: its repr, at most 40 characters."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error in one line: the problem and where (line, column from 1)."""
+    mark = getattr(exc, "problem_mark", None)
+    if getattr(exc, "problem", None) and mark is not None:
+        return f"{exc.problem} at line {mark.line + 1}, column {mark.column + 1}"
+    return " ".join(str(exc).split())
+
+
+def _int(p: dict, key: str, default: int) -> int:
+    value = p.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise QosError(f"{key} is {shown(value)}, not an integer")
+    return value
+
+
+def _duration(p: dict, key: str) -> dict[str, int]:
+    """A ``{sec, nsec}`` duration of profile ``p`` (infinite if absent), checked."""
+    d = p.get(key, duration(INFINITE_NS))
+    if not isinstance(d, dict):
+        raise QosError(f"{key} is {shown(d)}, not a {{sec, nsec}} mapping")
+    return {"sec": _int(d, "sec", 0), "nsec": _int(d, "nsec", 0)}
+
+
 def normalized(p: dict) -> dict:
-    """A profile read from any metadata version (ints or names) in v9 form."""
+    """A profile read from any metadata version (ints or names) in v9 form.
+
+    Raises :class:`QosError` if ``p`` is not a mapping or its depth or a
+    duration is not made of integers.
+    """
+    if not isinstance(p, dict):
+        raise QosError(f"{shown(p)} is not a QoS profile mapping")
     return {"history": policy_name(HISTORY, p.get("history", 3)),
-            "depth": int(p.get("depth", 0)),
+            "depth": _int(p, "depth", 0),
             "reliability": policy_name(RELIABILITY, p.get("reliability", 3)),
             "durability": policy_name(DURABILITY, p.get("durability", 3)),
-            "deadline": dict(p.get("deadline", duration(INFINITE_NS))),
-            "lifespan": dict(p.get("lifespan", duration(INFINITE_NS))),
+            "deadline": _duration(p, "deadline"),
+            "lifespan": _duration(p, "lifespan"),
             "liveliness": policy_name(LIVELINESS, p.get("liveliness", 4)),
-            "liveliness_lease_duration": dict(p.get("liveliness_lease_duration",
-                                                    duration(INFINITE_NS))),
+            "liveliness_lease_duration": _duration(p, "liveliness_lease_duration"),
             "avoid_ros_namespace_conventions": bool(p.get("avoid_ros_namespace_conventions",
                                                           False))}
 
@@ -81,11 +119,31 @@ def to_yaml(profiles: list[dict]) -> str:
 
 
 def from_yaml(value: str | list | None) -> list[dict]:
-    """``offered_qos_profiles`` (YAML string or sequence, v4..v9) -> v9 profiles."""
-    if not value:
+    """``offered_qos_profiles`` (YAML string or sequence, v4..v9) -> v9 profiles.
+
+    Raises :class:`QosError` (one line, what is wrong) for unparsable YAML,
+    anything but a sequence, or an item that is not a profile mapping.
+    """
+    if value is None or value == "":
         return []
-    items = yaml.safe_load(value) if isinstance(value, str) else value
-    return [normalized(p) for p in (items or [])]
+    items = value
+    if isinstance(value, str):
+        try:
+            items = yaml.safe_load(value)
+        except (yaml.YAMLError, RecursionError) as exc:
+            problem = yaml_problem(exc) if isinstance(exc, yaml.YAMLError) else "nested too deep"
+            raise QosError(f"not valid YAML ({problem})") from None
+    if items is None:
+        return []
+    if not isinstance(items, list):
+        raise QosError(f"is {shown(items)}, not a list of QoS profiles")
+    out = []
+    for i, p in enumerate(items):
+        try:
+            out.append(normalized(p))
+        except QosError as exc:
+            raise QosError(f"profile {i}: {exc}") from None
+    return out
 
 
 def request_for(offers: list[dict], depth: int) -> dict:

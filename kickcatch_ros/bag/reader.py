@@ -6,10 +6,14 @@ consistent, every split closed and readable; otherwise it raises
 :class:`BagError` naming the file and what is wrong, and how much
 ``recover=True`` can still offer. With ``recover`` it reads every complete
 record of every split in the directory (the open split of a killed recorder,
-a truncated or partly corrupt file) and reports the problems instead.
+a truncated or partly corrupt file) and reports the problems instead; a
+metadata.yaml that is corrupt (not UTF-8 YAML, a field of the wrong type) is
+then treated like a missing one: topics and counts come from the splits alone.
 :func:`rebuild` then writes a complete copy of each damaged split
-(``<split>.recovered.mcap``, the original is kept) and a new metadata.yaml,
-so rosbag2 and this package open the bag normally again.
+(``<split>.recovered.mcap``, the original is kept) and a new metadata.yaml
+(the old one is kept as ``metadata.yaml.bak``, a corrupt one as
+``metadata.yaml.corrupt``), so rosbag2 and this package open the bag
+normally again.
 """
 from __future__ import annotations
 
@@ -31,6 +35,10 @@ _SPLIT = re.compile(r"_(\d+)(\.recovered)?\.mcap$")
 
 class BagError(RuntimeError):
     """A bag cannot be read as asked; the message names the file and the problem."""
+
+
+class BagMetadataError(BagError):
+    """metadata.yaml is not valid rosbag2 metadata (not YAML, a field of the wrong type)."""
 
 
 @dataclass
@@ -65,6 +73,7 @@ class Bag:
         self.recover = recover
         self.problems: list[str] = []
         self.meta: dict | None = None
+        self.meta_error: str | None = None     # why metadata.yaml was not usable (recover)
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag directory or file")
         if self.path.is_file():
@@ -97,8 +106,9 @@ class Bag:
             self.problems.append(f"{self.path / bagmeta.FILE_NAME}: missing")
         except bagmeta.MetadataError as exc:
             if not self.recover:
-                raise BagError(str(exc)) from None
-            self.problems.append(str(exc))
+                raise BagMetadataError(f"{exc}; --recover reads the splits alone") from None
+            self.meta_error = str(exc)
+            self.problems.append(f"{exc}; ignored, topics and counts from the splits")
         if self.recover or self.meta is None:
             files = split_files(self.path)
         else:
@@ -139,12 +149,23 @@ class Bag:
                     t = out[ch.topic] = bagmeta.TopicInfo(
                         ch.topic, schema.name if schema else "",
                         ch.metadata.get("topic_type_hash", ""),
-                        bagqos.from_yaml(ch.metadata.get("offered_qos_profiles")),
-                        ch.message_encoding, 0)
+                        self._channel_qos(s, ch), ch.message_encoding, 0)
         counts = self.counts()
         for name, t in out.items():
             t.message_count = counts.get(name, 0)
         return out
+
+    def _channel_qos(self, s: FileScan, ch) -> list[dict]:
+        """A channel's offered QoS; a broken value is a BagError, or with recover a problem."""
+        try:
+            return bagqos.from_yaml(ch.metadata.get("offered_qos_profiles"))
+        except bagqos.QosError as exc:
+            problem = f"{s.path}: channel {ch.topic}: offered_qos_profiles {exc}"
+            if not self.recover:
+                raise BagError(problem) from None
+            if problem not in self.problems:
+                self.problems.append(problem)
+            return []
 
     def counts(self) -> dict[str, int]:
         """Messages per topic in the readable splits."""
@@ -269,7 +290,9 @@ def rebuild(path: str | Path) -> dict:
 
     Each damaged split gets a complete copy ``<name>.recovered.mcap`` (the
     original stays untouched); metadata.yaml is rewritten to list the intact
-    splits and the copies (an old one is kept as ``metadata.yaml.bak``).
+    splits and the copies (an old one is kept as ``metadata.yaml.bak``, a
+    corrupt one as ``metadata.yaml.corrupt``: topics and counts then come
+    from the splits alone).
     """
     bag = Bag(path, recover=True)
     if bag.path.is_file():
@@ -289,11 +312,12 @@ def rebuild(path: str | Path) -> dict:
     files = [bagmeta.FileInfo(s.path.name, s.start_ns or 0,
                               (s.end_ns or 0) - (s.start_ns or 0), s.message_count)
              for s in scans]
-    old = bag.dir / bagmeta.FILE_NAME
+    old, kept = bag.dir / bagmeta.FILE_NAME, None
     if old.exists():
-        old.replace(bag.dir / (bagmeta.FILE_NAME + ".bak"))
+        kept = bagmeta.FILE_NAME + (".corrupt" if bag.meta_error else ".bak")
+        old.replace(bag.dir / kept)
     custom = {"kickcatch_ros.recovered": json.dumps(recovered)}
     bagmeta.write(bag.dir, bagmeta.build(files, list(topics.values()), custom))
-    return {"bag": str(bag.dir), "recovered_files": recovered,
+    return {"bag": str(bag.dir), "recovered_files": recovered, "old_metadata": kept,
             "message_count": sum(f.message_count for f in files),
             "files": [f.path for f in files]}

@@ -18,6 +18,14 @@ written by :class:`kickcatch_ros.bag.BagWriter`; SIGINT/SIGTERM close it
 completely, and after SIGKILL every closed split and every finished chunk of
 the open one is on disk (chunks are ended every ``chunk_flush_period_s``).
 On close it logs, and prints as one JSON line, the per-topic counters.
+
+``max_duration_s`` counts wall time from the first message written (the
+recording's start: the recorder is subscribed and a first message came, with
+``use_sim_time`` the first after /clock; nothing written, no end). A message
+that reaches the recorder (DDS reception time) after start + duration is not
+written and not counted as received, but as ``after_duration``; every one
+received before is written: the last ``TAKE_WINDOW_S`` are taken straight
+from the subscriptions by reception time, not through the executor.
 """
 from __future__ import annotations
 
@@ -68,11 +76,19 @@ SPECS = (
               default="zstd"),
     ParamSpec("qos_depth", "int", "keep-last depth of the recording subscriptions", 1, 1_000_000,
               default=1000),
-    ParamSpec("max_duration_s", "float", "s wall, stop after this long (0 = until a signal)",
+    ParamSpec("max_duration_s", "float",
+              "s wall, record this long from the first message written (the recorder is "
+              "subscribed and a message came; with use_sim_time the first after /clock), then "
+              "close; later messages are not written (0 = until a signal)",
               0.0, 1e9, default=0.0),
     ParamSpec("executor", "str", "rclpy executor", choices=("events", "default"),
               default="events"),
 )
+
+NEVER = 2**63 - 1      # ns, the end of a recording without max_duration_s
+TAKE_WINDOW_S = 0.05   # s wall before the duration's end (> the executor's return latency):
+#                        from then on messages are taken by reception time
+TAKE_SETTLE_NS = 5_000_000  # ns after the end: a message received before it is in the queue
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE,
@@ -141,6 +157,10 @@ class Recorder(Node):
         self._held: list = []                  # latched messages before the first /clock
         self.ignored: set[str] = set()
         self._clock: int | None = None
+        self.duration_ns = round(self.p["max_duration_s"] * 1e9)
+        self.start_ns: int | None = None      # wall ns of the first message written
+        self.end_ns = NEVER                   # wall ns; a message received later is not written
+        self.late: dict[str, int] = {}        # per topic: received after end_ns, not written
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.sim:
             self._clock_sub = self.create_subscription(
@@ -220,27 +240,81 @@ class Recorder(Node):
                                                        self._callback(topic),
                                                        qos_profile(request), raw=True)
 
+    # ------------------------------------------------------------ duration
+    def _started(self, t_ns: int) -> None:
+        """The first message is written at wall ``t_ns`` (ns): ``max_duration_s`` runs from here."""
+        self.start_ns = t_ns
+        if self.duration_ns:
+            self.end_ns = t_ns + self.duration_ns
+            self.get_logger().info(f"first message written: recording "
+                                   f"{self.p['max_duration_s']} s from now")
+
+    def _late(self, topic, t_ns: int) -> bool:
+        """True (and counted) if a message of ``topic`` received at wall ``t_ns`` is too late."""
+        if t_ns <= self.end_ns:
+            return False
+        self.late[topic.name] = self.late.get(topic.name, 0) + 1
+        return True
+
+    def remaining_s(self) -> float:
+        """s wall until the duration ends (infinite before the first message or without one)."""
+        return float("inf") if self.end_ns == NEVER else (self.end_ns - time.time_ns()) * 1e-9
+
+    def take_until_end(self) -> None:
+        """The duration's last moments, outside the executor: poll the subscriptions until
+        ``TAKE_SETTLE_NS`` after the end, so every message received up to the end is written."""
+        subs = list(self.subs.values()) + ([self._clock_sub] if self.sim else [])
+        while True:
+            past = time.time_ns() > self.end_ns + TAKE_SETTLE_NS
+            self._take(subs)
+            if past:
+                return
+            time.sleep(0.001)
+
+    @staticmethod
+    def _take(subs: list) -> None:
+        """Every queued message of ``subs`` to its callback, in order of DDS reception time."""
+        batch = []
+        for sub in subs:
+            with sub.handle:
+                while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    t = got[1].get("received_timestamp") or time.time_ns()
+                    batch.append((t, sub.callback, got[0]))
+        for t, callback, data in sorted(batch, key=lambda b: b[0]):
+            callback(data, t)
+
     # ------------------------------------------------------------ recording
-    def _on_clock(self, data: bytes) -> None:
+    def _on_clock(self, data: bytes, t_ns: int | None = None) -> None:
         self._clock = clock_ns(data)
         self._write_held()
 
     def _write_held(self) -> None:
         """Latched messages that came before the first /clock, stamped with its time."""
         held, self._held = self._held, []
+        if held and self.start_ns is None:
+            self._started(time.time_ns())
         for topic, data in held:
             self.writer.write(topic, data, self._clock)
 
     def _callback(self, topic):
+        """The subscription callback of ``topic``; ``t_ns``: reception time (wall ns) if known."""
         write = self.writer.write
         if not self.sim:
-            def on_message(data: bytes) -> None:
+            def on_message(data: bytes, t_ns: int | None = None) -> None:
+                t = time.time_ns() if t_ns is None else t_ns
+                if self._late(topic, t):
+                    return
                 topic.received += 1
-                write(topic, data, time.time_ns())
+                if self.start_ns is None:
+                    self._started(t)
+                write(topic, data, t)
             return on_message
         is_clock = topic.name == "/clock"
 
-        def on_sim_message(data: bytes) -> None:
+        def on_sim_message(data: bytes, t_ns: int | None = None) -> None:
+            wall = time.time_ns() if t_ns is None else t_ns
+            if self._late(topic, wall):
+                return
             topic.received += 1
             if is_clock:
                 self._clock = clock_ns(data)
@@ -252,6 +326,8 @@ class Recorder(Node):
                 return
             if self._held:
                 self._write_held()
+            if self.start_ns is None:
+                self._started(wall)
             write(topic, data, self._clock)
         return on_sim_message
 
@@ -259,6 +335,7 @@ class Recorder(Node):
         """Close the bag; report the per-topic counters (received, written)."""
         summary = self.writer.close()
         summary["skipped_before_clock"] = dict(self.skipped)
+        summary["after_duration"] = dict(self.late)
         # printed, not logged: /rosout may be gone (external shutdown)
         for name, c in summary["topics"].items():
             print(f"recorder: {name}: received {c['received']}, written {c['written']}",
@@ -280,15 +357,21 @@ def spin(node: Recorder, ex, stop: list) -> None:
     """Record until a signal (or ``max_duration_s``), then drain what DDS still holds.
 
     Whole batches of callbacks run in the executor's C++ loop (not spin_once() per
-    message); control comes back every 0.1 s for the stop flag. The signal handlers
-    are ours, not rclpy's: rclpy's would shut the context down at once, and messages
-    already received but not yet taken (the last milliseconds) would be lost.
+    message); control comes back every 0.1 s for the stop flag, and ``TAKE_WINDOW_S``
+    before the duration's end, whose last messages :meth:`Recorder.take_until_end`
+    takes by reception time. The signal handlers are ours, not rclpy's: rclpy's would
+    shut the context down at once, and messages already received but not yet taken
+    (the last milliseconds) would be lost.
     """
     never = Future()
-    limit = node.p["max_duration_s"]
-    end = time.monotonic() + limit if limit > 0 else None
-    while not stop and rclpy.ok() and (end is None or time.monotonic() < end):
-        ex.spin_until_future_complete(never, timeout_sec=0.1)
+    left = node.remaining_s() - TAKE_WINDOW_S
+    while not stop and rclpy.ok() and left > 0:
+        ex.spin_until_future_complete(never, timeout_sec=min(0.1, left))  # a timeout <= 0 blocks
+        left = node.remaining_s() - TAKE_WINDOW_S
+    if not stop and rclpy.ok():
+        node.take_until_end()
+        node.get_logger().info(f"{node.p['max_duration_s']} s recorded, closing")
+        return
     deadline = time.monotonic() + DRAIN_MAX_S
     before = -1
     while rclpy.ok() and before != _received(node) and time.monotonic() < deadline:
