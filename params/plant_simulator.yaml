@@ -17,7 +17,7 @@ plant_simulator:
     stale_command_s: 0.005            # a command stamped older than this (realtime) is rejected
     command_delay_samples: 3          # realtime: the answer to sample k is applied from sample k + this (1.5 ms: covers the measured rclpy round trip; msg_schemas/README.md)
     lockstep:
-      handshake_timeout_s: 1.0        # wall s to wait for a sample's command, then it is lost (generous: a loaded machine stalls)
+      handshake_timeout_s: 5.0        # wall s to wait for a sample's command, then it is lost and the run no longer reproducible (generous: a loaded machine stalls for over 1 s now and then)
       wait_for_first_command: true    # hold t = 0 until the first command arrives (PX4 SITL style)
     sensors:
       position_noise_m: 2.0e-6        # 1-sigma, Gaussian (an optical/Hall position sensor, ~um class)

@@ -125,8 +125,7 @@ def _record_once(tmp, controller, recorders, kill, stop_signal) -> dict:
         recs = {n: graph.start(n, "recorder", recorder_args(tmp / n, **p))
                 for n, p in recorders.items()}
         # a re-offer of sample 0 only every 1 s gives the recorders time to meet the controller
-        plant = graph.start("plant", "plant_simulator", plant_args(
-            seed=SEED, **{"lockstep.handshake_timeout_s": 1.0}))
+        plant = graph.start("plant", "plant_simulator", plant_args(seed=SEED))
         ready = [f"matched {t}" for t in PLANT_TOPICS] + [f"recording {COIL}"]
         assert wait_until(lambda: all(has_lines(r, *ready) for r in recs.values()), 60.0), \
             {n: r.lines[-5:] for n, r in recs.items()} | {"plant": plant.lines[-5:]}

@@ -57,8 +57,8 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
             rec = g.start("recorder", "recorder", recorder_args(
                 bag_dir, topics=",".join(SENSORS + (COIL, KICK))))
             time.sleep(2.0)   # DDS discovery: the recorder must meet the plant before sample 0
-            g.start("plant", "plant_simulator", plant_args(
-                seed=5, initial_state="equilibrium0", **{"lockstep.handshake_timeout_s": 1.0}))
+            plant = g.start("plant", "plant_simulator", plant_args(seed=5,
+                                                                   initial_state="equilibrium0"))
             ctl0 = g.start("controller", "magnetic_controller",
                            ros_args(use_sim_time=True, library_file=str(library)))
             assert wait_until(lambda: goal_pub.get_subscription_count() >= 1 and clock, 60.0)
@@ -73,6 +73,9 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
             os.killpg(rec.proc.pid, signal.SIGINT)
             assert rec.proc.wait(30) == 0, rec.lines[-10:]
             ctl_lines, rec_lines = list(ctl0.lines), list(rec.lines)
+            # a lost handshake (the controller over 5 s late) would make the run
+            # irreproducible: not what this test is about, so say so by name
+            assert not any("lost command" in ln for ln in plant.lines), plant.lines[-5:]
             assert any("from the goal topic" in ln for ln in ctl_lines), ctl_lines[-10:]
     finally:
         spin.stop()

@@ -87,8 +87,8 @@ def lockstep_run(bag_dir, library_file, hosts=None) -> Bag:
         rec = g.start("recorder", "recorder", recorder_args(bag_dir, topics=f"{COIL},{POS}"),
                       prefix=ctl, env=env_ctl)
         time.sleep(2.0)   # discovery: the recorder meets the plant before sample 0
-        g.start("plant", "plant_simulator", plant_args(seed=5, initial_state="equilibrium0"),
-                prefix=rig, env=env_rig)
+        plant = g.start("plant", "plant_simulator",
+                        plant_args(seed=5, initial_state="equilibrium0"), prefix=rig, env=env_rig)
         ctl_node = g.start("controller", "magnetic_controller",
                            ros_args(use_sim_time=True, library_file=str(library_file)),
                            prefix=ctl, env=env_ctl)
@@ -108,6 +108,8 @@ def lockstep_run(bag_dir, library_file, hosts=None) -> Bag:
             sender.wait(10)
         os.killpg(rec.proc.pid, signal.SIGINT)
         assert rec.proc.wait(30) == 0, rec.lines[-10:]
+        # a lost handshake (the controller over 5 s late) makes a run irreproducible: by name
+        assert not any("lost command" in ln for ln in plant.lines), plant.lines[-5:]
     return Bag(bag_dir)
 
 

@@ -39,8 +39,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               10.0, default=0.005),
     ParamSpec("command_delay_samples", "int", "samples from the sample a command answers to "
               "the sample it is applied from (realtime)", 1, 4, default=COMMAND_DELAY_SAMPLES),
-    ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command",
-              1e-3, 60.0, default=1.0),
+    ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command, "
+              "then it is lost (the run is no longer reproducible)", 1e-3, 60.0, default=5.0),
     ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
               default=True),
     ParamSpec("sensors.position_noise_m", "float", "m, 1-sigma position noise", 0.0, 1e-3,

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from rclpy.duration import Duration
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,
                                       PiezoKickCommand, ProofMassPosition)
 from rclpy.experimental import EventsExecutor
@@ -129,6 +130,10 @@ def _run(node: OpenLoopKick) -> int:
         ex.spin_once(timeout_sec=0.1)
     if not node.done:
         return 1
+    # the last command must reach its subscribers (the plant, a recorder) before the
+    # process, and with it the DDS writer that would resend it, is gone
+    for pub in (node.pub_cmd, node.pub_kick):
+        pub.wait_for_all_acked(Duration(seconds=2.0))
     summary = node.summary()
     print(json.dumps(summary), flush=True)
     if node.p["summary_file"]:

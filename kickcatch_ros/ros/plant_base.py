@@ -40,6 +40,7 @@ from kickcatch_ros.settings import SettingsError
 POLL_S = 0.002  # lock-step wait granularity, wall s
 AGE_WINDOW = 2000     # accepted commands whose arrival age the timing diagnostic summarises
 MAX_CATCH_UP_S = 1.0  # s: a longer stall of the plant process resynchronises the time base
+FIRST_OFFER_S = 1.0   # s wall, at most, between offers of sample 0 before the first command
 STEADY_CLOCK = RclClock(clock_type=ClockType.STEADY_TIME)
 SYSTEM_CLOCK = RclClock(clock_type=ClockType.SYSTEM_TIME)
 
@@ -298,7 +299,8 @@ class SampledPlantNode(Node):
         while running(self) and (stop is None or self.plant.k < stop):
             k = self.plant.k
             self.publish_sample()
-            deadline = time.monotonic() + timeout
+            offer = min(timeout, FIRST_OFFER_S) if first and self._cmd_for_k is None else timeout
+            deadline = time.monotonic() + offer
             while self._cmd_for_k != k and running(self):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
@@ -306,7 +308,7 @@ class SampledPlantNode(Node):
                         # nobody has answered yet: offer sample 0 again (late joiners)
                         self.refresh_truth_subscribed()
                         self.publish_sample_again()
-                        deadline = time.monotonic() + timeout
+                        deadline = time.monotonic() + offer
                         continue
                     self.plant.note_lost_command()
                     self.get_logger().warn(f"lost command for t = {self.plant.t:.6f} s",

@@ -75,7 +75,7 @@ SPECS = (
     ParamSpec("compression", "str", "MCAP chunk compression", choices=("zstd", "lz4", "none"),
               default="zstd"),
     ParamSpec("qos_depth", "int", "keep-last depth of the recording subscriptions", 1, 1_000_000,
-              default=1000),
+              default=10000),
     ParamSpec("max_duration_s", "float",
               "s wall, record this long from the first message written (the recorder is "
               "subscribed and a message came; with use_sim_time the first after /clock), then "
