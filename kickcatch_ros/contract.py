@@ -73,7 +73,8 @@ SPHERE_RATE_HZ = 1000.0
 #   is rejected; so is one older than the newest accepted command (going backwards).
 COMMAND_DELAY_SAMPLES = 3
 FUTURE_TOLERANCE_SAMPLES = 1
-# A piezo kick (an event, not a stream) may be scheduled at most this far ahead, s.
+# A kick (a piezo kick or a sphere pulse program: events, not streams) may be scheduled at
+# most this far ahead of the plant's time, s.
 KICK_MAX_LEAD_S = 1.0
 
 

@@ -334,3 +334,183 @@ def counts(values):
 
 def delta(now, before):
     return {k: v - before.get(k, 0) for k, v in counts(now).items()}
+
+
+# ------------------------------------------------------------------ the sphere graph
+N_SPHERE = 10_000
+
+
+def bad_beam(v):
+    return len(v) != 4 or not all(math.isfinite(x) for x in v)
+
+
+def bad_program(p):
+    arrays = (p.amplitude, p.delay, p.width)
+    return (any(len(a) != 4 for a in arrays)
+            or not all(math.isfinite(x) for a in arrays for x in a)
+            or any(x < 0 for a in (p.delay, p.width) for x in a))
+
+
+def bad_normal(v):
+    n = np.array([v.x, v.y, v.z])
+    return not np.all(np.isfinite(n)) or abs(np.linalg.norm(n) - 1.0) > 1e-3 or n[2] <= 0
+
+
+class SphereFuzzer:
+    def __init__(self, ctx):
+        from geometry_msgs.msg import Vector3, Vector3Stamped
+        from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereReference
+        from kickcatch_interfaces.msg import SphereState
+        from kickcatch_interfaces.srv import SetControllerMode
+        from std_srvs.srv import Trigger
+
+        from kickcatch_ros.contract import SPHERE
+        from kickcatch_ros.ros.qos import REFERENCE
+        self.types = dict(V3=Vector3, V3S=Vector3Stamped, Beam=BeamVoltageCommand,
+                          Prog=PulseProgram, Ref=SphereReference, Mode=SetControllerMode,
+                          Trigger=Trigger)
+        self.node = n = rclpy.create_node("sphere_fuzzer", context=ctx)
+        self.d = Draw(SEED + 1)
+        self.pub = {"beam": n.create_publisher(BeamVoltageCommand, SPHERE["beam_cmd"], QOS),
+                    "prog": n.create_publisher(PulseProgram, SPHERE["pulse_cmd"], QOS),
+                    "normal": n.create_publisher(Vector3Stamped, SPHERE["normal"], QOS),
+                    "ref": n.create_publisher(SphereReference, SPHERE["reference"], REFERENCE)}
+        self.reset = n.create_client(Trigger, SPHERE["reset"])
+        self.mode = n.create_client(SetControllerMode, "/sphere_controller/set_mode")
+        self.forget = n.create_client(Trigger, "/sphere_controller/reset_state")
+        self.seen = {k: [] for k in ("beam", "prog", "normal", "truth", "diag")}
+        for key, typ, topic in (("beam", BeamVoltageCommand, SPHERE["beam_cmd"]),
+                                ("prog", PulseProgram, SPHERE["pulse_cmd"]),
+                                ("normal", Vector3Stamped, SPHERE["normal"]),
+                                ("truth", SphereState, SPHERE["truth"]),
+                                ("diag", DiagnosticArray, "/diagnostics")):
+            n.create_subscription(typ, topic, self.seen[key].append, DEEP)
+        self.sent = dict.fromkeys(("beam", "prog", "normal", "ref", "reset", "mode", "forget"), 0)
+        self.bad = dict.fromkeys(("beam", "prog", "normal", "ref", "mode"), 0)
+        self.futures = {"reset": [], "mode": [], "forget": []}
+        self.spin = None    # the Spinner: requests are sent between two spins
+
+    def vector(self):
+        d = self.d
+        if d.rng.random() < 0.3:       # a plausible unit normal now and then
+            v = np.array([d.rng.normal(0, 0.01), d.rng.normal(0, 0.01), 1.0])
+            v /= np.linalg.norm(v)
+            return self.types["V3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+        return self.types["V3"](x=d.real(), y=d.real(), z=d.real())
+
+    def one(self):
+        d, T = self.d, self.types
+        r = d.rng.random()
+        if r < 0.3:
+            msg = stamped(T["Beam"](voltage=d.array(4)), d)
+            self.bad["beam"] += bad_beam(msg.voltage)
+            self.pub["beam"].publish(msg)
+            self.sent["beam"] += 1
+        elif r < 0.55:
+            msg = stamped(T["Prog"](amplitude=d.array(4), delay=[abs(d.real(1e-3)) if
+                                                                  d.rng.random() < .7 else
+                                                                  d.real() for _ in range(4)],
+                                    width=d.array(4)), d)
+            if d.rng.random() < 0.5:
+                msg.start_time = to_msg_time(max(d.stamp_ns(), 0) % (2**31 * 10**9))
+            self.bad["prog"] += bad_program(msg)
+            self.pub["prog"].publish(msg)
+            self.sent["prog"] += 1
+        elif r < 0.85:
+            msg = stamped(T["V3S"](vector=self.vector()), d)
+            self.bad["normal"] += bad_normal(msg.vector)
+            self.pub["normal"].publish(msg)
+            self.sent["normal"] += 1
+        elif r < 0.9:
+            k = int(d.pick((0, 1, 1, 2, 5)))
+            msg = stamped(T["Ref"](normal=[self.vector() for _ in range(k)],
+                                   t=d.array(k) if d.rng.random() < 0.5 else []), d)
+            msg.start_time = to_msg_time(max(d.stamp_ns(), 0) % (2**31 * 10**9))
+            self.pub["ref"].publish(msg)
+            self.sent["ref"] += 1
+        else:
+            self.request()
+
+    def request(self):
+        d, T = self.d, self.types
+        key = d.pick(("reset", "mode", "mode", "forget"))
+        futs = self.futures[key]
+        if sum(not f.done() for f in futs[-MAX_OPEN:]) >= MAX_OPEN:
+            return
+        if key == "mode":
+            mode = d.pick(("basic", "extended", "", "EXTENDED", "x" * 10_000, "\u00e9\u0000?"))
+            self.bad["mode"] += mode not in ("basic", "extended")
+            futs.append(self.spin.call(self.mode.call_async, T["Mode"].Request(mode=mode)))
+        else:
+            client = self.reset if key == "reset" else self.forget
+            futs.append(self.spin.call(client.call_async, T["Trigger"].Request()))
+        self.sent[key] += 1
+
+    def status(self, name):
+        st = [s for a in self.seen["diag"] for s in a.status if s.name == name]
+        return {kv.key: kv.value for kv in st[-1].values} if st else {}
+
+
+def test_fuzzing_the_sphere_graph_crashes_nothing_publishes_no_nan_and_counts_every_refusal():
+    env = dict(os.environ)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    fz = SphereFuzzer(ctx)
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(fz.node)
+    spin = fz.spin = Spinner(ex)
+    plant, ctl = "plant_simulator: commands", "sphere_controller: loop"
+    try:
+        with Graph(env, echo=False) as g:
+            start_graph(g, "sphere", lockstep=False)
+            assert fz.reset.wait_for_service(timeout_sec=90.0)
+            assert fz.mode.wait_for_service(timeout_sec=60.0)
+            assert wait_until(lambda: all(p.get_subscription_count() > 0
+                                          for p in fz.pub.values()), 60.0)
+            assert wait_until(lambda: fz.status(plant) and fz.status(ctl), 60.0)
+            p0, c0 = counts(fz.status(plant)), counts(fz.status(ctl))
+            i = 0
+            while sum(fz.sent.values()) < N_SPHERE:   # a request skipped while 5 are open
+                fz.one()
+                i += 1
+                if i % 20 == 0:
+                    time.sleep(0.02)
+            assert sum(fz.sent.values()) >= 10_000, fz.sent
+
+            def refused_all():
+                p, c = delta(fz.status(plant), p0), delta(fz.status(ctl), c0)
+                beam = sum(v for k, v in p.items() if k.startswith("rejected_"))
+                progs = sum(v for k, v in p.items() if k.startswith("programs_rejected_"))
+                return (beam >= fz.bad["beam"]
+                        and progs + p.get("programs_accepted", 0) >= fz.sent["prog"]
+                        and progs >= fz.bad["prog"]
+                        and c.get("refused_requests", 0) >= fz.bad["mode"])
+            assert all(n.proc.poll() is None for n in g.nodes), \
+                [(n.name, n.lines[-8:]) for n in g.nodes if n.proc.poll() is not None]
+            assert wait_until(lambda: all(f.done() for fs in fz.futures.values() for f in fs),
+                              120.0), {k: sum(not f.done() for f in v) for k, v in fz.futures.items()}
+            ok = wait_until(refused_all, 60.0)
+            answers = [f.result().success for f in fz.futures["mode"] if f.done()]
+            assert ok, (f"sent {fz.sent} bad {fz.bad} plant {delta(fz.status(plant), p0)} "
+                        f"controller {delta(fz.status(ctl), c0)} mode answers: "
+                        f"{len(answers)}, refused {answers.count(False)}")
+            c = delta(fz.status(ctl), c0)
+            print("sphere fuzz:", fz.sent, "contract-breaking:", fz.bad,
+                  "plant:", delta(fz.status(plant), p0), "controller:", c)
+            # bad normals and references are refused by the controller (some never reach a
+            # check: a normal stamped like one already seen, a reference after the newest)
+            assert c.get("refused_samples", 0) > 0 and c.get("rejected_references", 0) > 0
+            assert all(n.proc.poll() is None for n in g.nodes), \
+                [(n.name, n.lines[-5:]) for n in g.nodes if n.proc.poll() is not None]
+            own = [m for m in fz.seen["normal"] if m.header.frame_id != FUZZ]
+            assert len(own) > 1000
+            assert all(finite([m.vector.x, m.vector.y, m.vector.z]) for m in own)
+            assert all(len(m.voltage) == 4 and finite(m.voltage)
+                       for m in fz.seen["beam"] if m.header.frame_id != FUZZ)
+            assert all(finite([*m.amplitude, *m.delay, *m.width])
+                       for m in fz.seen["prog"] if m.header.frame_id != FUZZ)
+            assert len(fz.seen["truth"]) > 1000
+    finally:
+        spin.stop()
+        fz.node.destroy_node()
+        ctx.shutdown()

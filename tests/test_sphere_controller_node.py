@@ -13,6 +13,7 @@ sample 0 until the first answer, so the probe has met the controller before the 
 import json
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -325,6 +326,7 @@ class TestDiscreteGraph:
         for j, bad in enumerate(([[b0, b1], [0.0, 0.0], start],          # not increasing
                                  [[[0.0, 0.1, -1.0]], (), 0],             # downwards
                                  [[b0, b1], [0.0], start])):              # 1 time, 2 normals
+            time.sleep(1.1)      # refusals are logged at most once a second
             probe.publish_reference(*bad)
             assert wait_until(lambda: count_lines(ctl, "reference rejected") > j, 30.0), \
                 ctl.lines[-10:]

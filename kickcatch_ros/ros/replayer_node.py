@@ -75,6 +75,7 @@ SPECS = (
 
 
 FIRST_OFFER_S = 0.5   # s wall between offers of an unanswered first lock-step sample
+ACK_WAIT_S = 10.0     # s wall, at most, for subscribers to acknowledge the last messages
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -283,7 +284,7 @@ class Replayer(Node):
         else:
             self._play_timed(clock)
         for pub in self.pubs.values():
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+            pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
         self._done = True
         return {"bag": str(self.bag.path), "published": self.published,
                 "message_count": sum(self.published.values()),

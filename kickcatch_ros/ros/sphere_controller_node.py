@@ -104,6 +104,9 @@ class SphereControllerNode(Node):
         self._warned_clamp = False
         self._have_reference = False
         self._held = None                 # the sample that came before the reference
+        self.rejected_references = 0
+        self.refused_samples = 0          # measurements the kick loop refused
+        self.refused_requests = 0         # service requests refused (mode, save)
         self.step_us = 0.0
 
         self.pub_program = self.create_publisher(PulseProgram, TOPICS["pulse_cmd"], QOS)
@@ -136,7 +139,8 @@ class SphereControllerNode(Node):
         try:
             ref = Reference(normals, list(msg.t) or None, from_msg_time(msg.start_time) * 1e-9)
         except ValueError as exc:
-            self.get_logger().error(f"reference rejected: {exc}")
+            self.rejected_references += 1
+            self.get_logger().error(f"reference rejected: {exc}", throttle_duration_sec=1.0)
             return
         self.loop.reference = ref
         self._warned_clamp = False
@@ -162,9 +166,17 @@ class SphereControllerNode(Node):
             self._stale = False
             self.get_logger().info("measurements back", throttle_duration_sec=5.0)
         t0 = time.perf_counter()
-        out = self.loop.step(ns, [msg.vector.x, msg.vector.y, msg.vector.z])
+        try:
+            out = self.loop.step(ns, [msg.vector.x, msg.vector.y, msg.vector.z])
+        except ValueError as exc:   # a defect, not an input: report it, never die of it
+            self.refused_samples += 1
+            self.get_logger().error(f"sample at {ns * 1e-9:.6f} s not controlled: {exc}",
+                                    throttle_duration_sec=1.0)
+            self._answer(msg.header.stamp)
+            return
         self.step_us = (time.perf_counter() - t0) * 1e6
         if self.loop.issue:
+            self.refused_samples += self.loop.issue.startswith("measurement refused")
             self.get_logger().warn(self.loop.issue, throttle_duration_sec=1.0)
         if out.report is not None:
             self._last_report = out.report
@@ -212,12 +224,14 @@ class SphereControllerNode(Node):
     def on_save(self, req, res):
         path = req.path or self.p["state_file"]
         if not path:
+            self.refused_requests += 1
             res.success, res.message = False, "no path given and state_file is empty"
             return res
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             self.ctrl.save(path)
         except OSError as exc:
+            self.refused_requests += 1
             res.success, res.message = False, f"cannot write {path}: {exc}"
             return res
         res.success, res.message, res.path = True, "saved", str(path)
@@ -232,6 +246,7 @@ class SphereControllerNode(Node):
         try:
             self.ctrl.mode = req.mode
         except ValueError as exc:
+            self.refused_requests += 1
             res.success, res.message = False, str(exc)
             return res
         self.get_logger().info(f"mode: {req.mode}")
@@ -272,6 +287,9 @@ class SphereControllerNode(Node):
             level, text = DiagnosticStatus.OK, ("kick running" if self.loop.pending else "at rest")
         r = self._last_report
         values = {"mode": self.ctrl.mode, "kicks": str(self.loop.kicks),
+                  "rejected_references": str(self.rejected_references),
+                  "refused_samples": str(self.refused_samples),
+                  "refused_requests": str(self.refused_requests),
                   "step_us": f"{self.step_us:.1f}",
                   "sigma_deg": " ".join(f"{math.degrees(s):.2f}" for s in self.ctrl.sigma)}
         if r is not None:

@@ -96,6 +96,10 @@ class LoopSettings:
 
 # --- reference -----------------------------------------------------------------------------------
 
+#: Smallest z of a unit reference normal (tilted less than 89.9999 deg from the plant's z).
+MIN_REFERENCE_Z = 1e-6
+
+
 class Reference:
     """Reference mirror normal: constant, or piecewise linear in (x, y) over time.
 
@@ -116,9 +120,16 @@ class Reference:
             raise ValueError("reference times and normals must be finite")
         if np.any(np.diff(t) <= 0.0):
             raise ValueError("reference times must increase strictly")
-        if np.any(n[:, 2] <= 0.0):
-            raise ValueError("reference normals must point upwards (z > 0)")
-        self.normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        with np.errstate(over="ignore"):
+            norm = np.linalg.norm(n, axis=1, keepdims=True)
+        if not np.all(np.isfinite(norm) & (norm > 0.0)):
+            raise ValueError("reference normals must have a finite, non-zero length")
+        unit = n / norm
+        # upwards after renormalisation: (x, y, 5e-324) passes z > 0 but is horizontal
+        if np.any(unit[:, 2] < MIN_REFERENCE_Z):
+            raise ValueError(f"reference normals must point upwards (z >= {MIN_REFERENCE_Z:g} "
+                             "as unit vectors)")
+        self.normals = unit
         self.times, self.start_s = t, float(start_s)
 
     @classmethod

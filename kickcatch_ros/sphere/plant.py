@@ -99,6 +99,7 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
+from kickcatch_ros.contract import KICK_MAX_LEAD_S
 from kickcatch_ros.magnetic.plant import Status
 from kickcatch_ros.settings import ParamSpec, SampledSettings, SettingsError, validated
 from kickcatch_ros.sphere import experiments as ex
@@ -198,6 +199,7 @@ class SphereCommandStats:
     programs_rejected_too_long: int = 0
     programs_rejected_not_primitive: int = 0
     programs_rejected_busy: int = 0     # discrete: the previous kick has not settled
+    programs_rejected_lead: int = 0     # starts more than KICK_MAX_LEAD_S ahead
     programs_saturated: int = 0
     programs_replaced: int = 0
     kicks: int = 0
@@ -212,7 +214,8 @@ class SphereCommandStats:
     def programs_rejected(self) -> int:
         return (self.programs_rejected_nonfinite + self.programs_rejected_length
                 + self.programs_rejected_negative + self.programs_rejected_too_long
-                + self.programs_rejected_not_primitive + self.programs_rejected_busy)
+                + self.programs_rejected_not_primitive + self.programs_rejected_busy
+                + self.programs_rejected_lead)
 
 
 @dataclass(frozen=True)
@@ -677,6 +680,10 @@ class SpherePlant:
                     f"{self.settings[_P + 'max_program_s']:g} s")
         sat = np.clip(a, 0.0, self.u_max)
         start = self.t if start_time is None or start_time < self.t else float(start_time)
+        if start > self.t + KICK_MAX_LEAD_S:
+            st.programs_rejected_lead += 1
+            return (f"program starts {start - self.t:.4g} s ahead of plant time (at most "
+                    f"{KICK_MAX_LEAD_S:g} s)")
         tol = (self.settings[_P + "discrete.voltage_tol_v"], self.settings[_P + "discrete.time_tol_s"])
         action, u_k, why = program_to_action(sat, d, w, self.grid, *tol)
         if self.fidelity == "discrete":
