@@ -8,8 +8,10 @@ replays). Fuzzed messages carry ``frame_id`` "fuzz", so what the graph itself pu
 be told apart. Then: no process died, nothing non-finite was published, every payload that
 breaks the contract was counted as refused on /diagnostics, and the graph still moves.
 """
+import json
 import math
 import os
+import signal
 import time
 
 import numpy as np
@@ -26,6 +28,7 @@ from rclpy.action import ActionClient
 from rclpy.experimental import EventsExecutor
 from ros_helpers import DEEP, Spinner, wait_until
 
+from kickcatch_ros.bag import Bag
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.launch import Graph, start_graph
 from kickcatch_ros.magnetic import piezo
@@ -237,7 +240,9 @@ def finite(values):
     return all(math.isfinite(float(v)) for v in values)
 
 
-def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_refusal():
+def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_refusal(tmp_path):
+    """... with a recorder of every topic beside the graph: it too takes the fuzz, and
+    its bag holds every message it received."""
     env = dict(os.environ)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -247,6 +252,8 @@ def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_r
     spin = Spinner(ex)
     try:
         with Graph(env, echo=False) as g:
+            rec = g.start("recorder", "recorder", ["--ros-args", "-p",
+                                                   f"output:={tmp_path / 'bag'}"])
             start_graph(g, "magnetic", lockstep=False)
             assert fz.action.wait_for_server(timeout_sec=90.0)
             assert fz.reset.wait_for_service(timeout_sec=60.0)
@@ -305,10 +312,50 @@ def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_r
             res = spin.call(fut.result().get_result_async)
             assert wait_until(res.done, 180.0)
             assert res.result().status == GoalStatus.STATUS_SUCCEEDED, res.result().result.message
+            os.killpg(rec.proc.pid, signal.SIGINT)
+            assert rec.proc.wait(60) == 0, rec.lines[-10:]
+            summary = json.loads(next(ln for ln in reversed(rec.lines) if ln.startswith("{")))
+        bag = Bag(tmp_path / "bag")
+        assert all(c["received"] == c["written"] for c in summary["topics"].values()), summary
+        n = 0
+        for m in bag.messages(list(bag.topics())):     # every message decodes
+            bag.decode(m)
+            n += 1
+        assert n == summary["message_count"] > 10_000
+        replay_under_fuzzed_pauses(fz, spin, bag, env)
     finally:
         spin.stop()
         fz.node.destroy_node()
         ctx.shutdown()
+
+
+def replay_under_fuzzed_pauses(fz, spin, bag, env):
+    """The replayer plays the fuzzed bag while its pause services get random requests; it
+    ends, exit 0, with every message published once."""
+    from std_srvs.srv import SetBool, Trigger
+    set_paused = fz.node.create_client(SetBool, "/replayer/set_paused")
+    toggle = fz.node.create_client(Trigger, "/replayer/toggle_paused")
+    with Graph(env, echo=False) as g:
+        rep = g.start("replayer", "replayer", ["--ros-args", "-p", f"bag:={bag.path}",
+                                               "-p", "rate:=5.0", "-p", "wait_for_subscribers_s:=0.0"])
+        assert set_paused.wait_for_service(timeout_sec=30.0) and toggle.wait_for_service(30.0)
+        futs = []
+        for i in range(300):
+            if i % 2:
+                req = SetBool.Request(data=bool(fz.d.rng.random() < 0.5))
+                futs.append(spin.call(set_paused.call_async, req))
+            else:
+                futs.append(spin.call(toggle.call_async, Trigger.Request()))
+            time.sleep(0.005)
+            if rep.proc.poll() is not None:
+                break
+        assert wait_until(lambda: all(f.done() for f in futs), 60.0)
+        while rep.proc.poll() is None:        # play it out
+            spin.call(set_paused.call_async, SetBool.Request(data=False))
+            time.sleep(0.5)
+        assert rep.proc.returncode == 0, rep.lines[-10:]
+        out = json.loads(next(ln for ln in reversed(rep.lines) if ln.startswith("{")))
+    assert out["message_count"] == sum(1 for _ in bag.messages(list(bag.topics())))
 
 
 def settle_in_well(fz, spin, index):
