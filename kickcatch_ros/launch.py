@@ -194,7 +194,8 @@ def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrid
 
 
 def run_until_signal(graph: Graph) -> int:
-    """Block until SIGINT/SIGTERM (exit 0 after a clean stop) or until a node dies (exit 1)."""
+    """Block until SIGINT/SIGTERM (exit 0 after a clean stop) or until a node dies (exit 1;
+    2 when it died of a bad parameter, the nodes' own code for it)."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -206,6 +207,6 @@ def run_until_signal(graph: Graph) -> int:
     if dead is not None:
         print(f"[launch] node '{dead.name}' exited with {dead.proc.returncode}; graph stopped",
               file=sys.stderr)
-        return 1
+        return 2 if dead.proc.returncode == 2 else 1
     bad = {k: v for k, v in codes.items() if v not in (0, -2, -15, 130)}
     return 1 if bad else 0

@@ -62,3 +62,12 @@ def test_a_node_that_dies_ends_the_launch_with_an_error():
         assert "exited with" in proc.stdout.read()
     finally:
         proc.kill()
+
+
+def test_a_bad_parameter_ends_the_launch_with_exit_2_and_one_line():
+    proc = subprocess.run([KICKCATCH, "launch", "magnetic", "-p", "sample_rate_hz:=-5.0"],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    out = proc.stdout + proc.stderr
+    assert "plant_simulator: error: parameter 'sample_rate_hz'" in out
+    assert "Traceback" not in out
