@@ -34,7 +34,14 @@ def test_recorded_sphere_run_decodes_independently_and_plots(tmp_path):
                                           ("/sphere/controller/kick", "/sphere/reference")),
                               60.0), rec.lines[-8:]
 
-        run = run_graph(spec, dict(os.environ), before_plant=recorder_matched_the_controller)
+        def recorder_matched_the_plant():
+            # plant time starts with the reference: the recorder must meet /clock and the
+            # plant's streams first (discovery takes up to ~2 s on a loaded machine)
+            assert wait_until(lambda: all(any(f"matched {t}" in ln for ln in rec.lines) for t in
+                                          ("/clock", "/sphere/normal")), 60.0), rec.lines[-8:]
+
+        run = run_graph(spec, dict(os.environ), before_plant=recorder_matched_the_controller,
+                        before_start=recorder_matched_the_plant)
         os.killpg(rec.proc.pid, signal.SIGINT)
         assert rec.proc.wait(30) == 0, rec.lines[-10:]
     bag = Bag(tmp_path / "bag")

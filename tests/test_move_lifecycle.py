@@ -4,8 +4,9 @@ One lock-step graph of processes (plant_simulator, trajectory_planner, magnetic_
 with a library for 0 -> 1) serves the tests, in this order: a cancel in flight finishes the
 catch and ends CANCELED; a cancel while planning ends the goal at once with nothing moved; a
 second goal while the first plans is refused; a killed planner aborts the goal after
-``planner_timeout_s`` and a restarted planner serves the next one; goal fields out of range
-are refused. The planner is held mid-plan with SIGSTOP, so "while planning" is certain.
+``planner_timeout_s`` and a restarted planner serves the next one; a plant stalled mid-flight
+aborts nothing; a killed and restarted plant is followed; goal fields out of range are
+refused. The planner is held mid-plan with SIGSTOP, so "while planning" is certain.
 """
 import math
 import os
@@ -32,6 +33,7 @@ from kickcatch_ros.magnetic.planner import PlanResult, save_library
 
 pytestmark = pytest.mark.ros
 # the timeout under test (the default, 120 s, would make the test wait two minutes)
+PLANT_OVERRIDES = ["clock_mode:=lockstep", "initial_state:=equilibrium0"]
 PLANNER_TIMEOUT_S = 15.0   # > one plan on a loaded 2-core machine (3-6 s)
 
 
@@ -80,8 +82,8 @@ def graph(tmp_path_factory, setup1, forces1):
     g = Graph(env, echo=False)
     spin = None
     try:
-        g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env, overrides=[
-            "clock_mode:=lockstep", "initial_state:=equilibrium0"]))
+        g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env,
+                                                      overrides=PLANT_OVERRIDES))
         g.start("planner", "trajectory_planner", planner_args(env))
         g.start("controller", "magnetic_controller", node_args(
             "magnetic", "magnetic_controller.yaml", env, overrides=[
@@ -227,6 +229,28 @@ def test_a_stalled_lockstep_plant_pauses_the_move_and_aborts_nothing(graph):
     assert any("plant time is paused" in ln for ln in ctl.lines), ctl.lines[-10:]
 
 
+def test_a_killed_and_restarted_plant_is_followed_and_the_next_move_succeeds(graph):
+    """Lock-step: the plant dies (SIGKILL) and a new one starts at t = 0, its stamps below
+    the controller's last answered one; the controller restarts its core and answers the new
+    plant (it used to ignore it as old and deadlock), and the next move succeeds."""
+    g, op, stable = graph
+    old = node(g, "plant")
+    before = int(op.loop_values().get("resyncs", 0))
+    os.killpg(old.proc.pid, signal.SIGKILL)
+    old.proc.wait(10)
+    g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", g.env,
+                                                  overrides=PLANT_OVERRIDES))
+    assert wait_until(lambda: int(op.loop_values().get("resyncs", 0)) > before, 60.0), \
+        node(g, "controller").lines[-10:]
+    n = int(op.loop_values().get("steps", 0))
+    assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > n + 400, 60.0)
+    handle = op.send(1)
+    assert handle.accepted
+    res = result_of(op, handle, 120.0)
+    assert res.status == GoalStatus.STATUS_SUCCEEDED, res.result.message
+    assert abs(res.result.final_position - stable[1]) < 20e-6
+
+
 @pytest.mark.parametrize("goal_index, kick", [(1, -5.0), (1, math.inf), (1, 101.0),
                                               (7, math.nan), (-2, math.nan)])
 def test_goal_fields_out_of_range_are_refused(graph, goal_index, kick):
@@ -234,4 +258,4 @@ def test_goal_fields_out_of_range_are_refused(graph, goal_index, kick):
     n = int(op.loop_values().get("rejected_goals", 0))
     assert not op.send(goal_index, kick).accepted
     assert wait_until(lambda: int(op.loop_values().get("rejected_goals", 0)) > n, 10.0)
-    assert all(p.proc.poll() is None for p in g.nodes if p.name != "planner")
+    assert all(node(g, name).proc.poll() is None for name in ("plant", "controller"))

@@ -104,11 +104,14 @@ def _wait(cond, timeout: float, what: str, node=None) -> None:
 
 
 def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float = 600.0,
-              trace_every: int = 10, before_plant=None, realtime: bool = False) -> dict:
+              trace_every: int = 10, before_plant=None, before_start=None,
+              realtime: bool = False) -> dict:
     """Run ``spec`` through the graph; the same result keys as control_experiments.run.
 
     ``before_plant()``: called once the controller runs, before the plant starts and before
-    plant time begins, e.g. to wait until a recorder has matched the controller.
+    plant time begins, e.g. to wait until a recorder has matched the controller;
+    ``before_start()``: once the plant offers sample 0, before the reference starts plant
+    time (lock-step), e.g. to wait until a recorder has matched the plant too.
     ``realtime``: the plant on its wall-clock time base and the controller on ROS time, pinned
     as the launcher pins them; the run starts when the probe sends the reference (times in
     the result count from then) and lasts ``duration_s`` of wall time.
@@ -142,6 +145,8 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
                             node_args("sphere", "plant_simulator.yaml", g.env, (), plant_over))
             _wait(lambda: any(ns == 0 for ns, _ in probe.normals[:5]), 120.0,
                   "the plant's first sample at the probe", plant)
+            if before_start is not None:
+                before_start()
             probe.pub_ref.publish(_reference_msg(spec))
             end_ns = round(spec.duration_s * 1e9)
             _wait(lambda: (probe.normals and probe.normals[-1][0] >= end_ns)
