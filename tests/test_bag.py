@@ -313,6 +313,11 @@ def test_sigkill_leaves_closed_splits_and_complete_chunks_readable(run_b):
     for topic in PLANT_TOPICS:
         ref = by_stamp(full, topic)
         for stamp, data in by_stamp(bag, topic).items():
+            if stamp not in ref:
+                # only sample 0's ground truth, published once at plant start, may have
+                # reached one recorder and not the other (see the test above)
+                assert (topic, stamp) == ("/magnetic/ground_truth", 0), (topic, stamp)
+                continue
             assert ref[stamp] == data, (topic, stamp)
     # the recovery path reports what it recovered and rebuilds metadata.yaml
     res = subprocess.run(CLI + ["info", str(bag_dir), "--recover", "--rebuild-metadata", "--json"],

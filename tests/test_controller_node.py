@@ -193,10 +193,13 @@ def test_goal_away_from_a_resting_position_is_refused(rig):
     assert node.resting_label(2.5086e-3) == pytest.approx(node.stable[0])
     assert node.resting_label(0.0) == "rest"
     client = ActionClient(fake.node, MoveTo, TOPICS["move_to"])
-    for k in range(30):
+    k, end = 0, time.monotonic() + 30.0      # the first samples may precede DDS discovery
+    while node.steps < 30 and time.monotonic() < end:
         fake.sample(k * 500_000, z=3.8e-3)
         spin_for(ex, 0.002)
-    assert spin_until(ex, lambda: node.steps >= 30 and client.server_is_ready(), 10.0)
+        k += 1
+    assert node.steps >= 30
+    assert spin_until(ex, client.server_is_ready, 30.0)
     sent = client.send_goal_async(MoveTo.Goal(goal_index=1, kick_voltage=math.nan))
     assert spin_until(ex, sent.done, 10.0) and sent.result().accepted
     result = sent.result().get_result_async()
