@@ -118,9 +118,13 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
         "lost_handshakes", "lost_stamps_ns", "incomplete_stamps_ns", "first_sample_offered_again",
         "wall_s")},
         replay_ctl_lines[-6:])
-    # the recorder stopped by SIGINT may have cut the last sample: it alone may be incomplete
-    incomplete = summary["incomplete_stamps_ns"]
-    assert incomplete in ([], [max(max(by_stamp(bag, t)) for t in SENSORS[:3])]), summary
+    # the recorder, stopped by SIGINT while the graph runs, cuts its topics at slightly
+    # different samples: only a tail of the bag may be incomplete, and the replayer says so
+    per_topic = [set(by_stamp(bag, t)) for t in SENSORS[:3]]
+    complete = set.intersection(*per_topic)
+    incomplete = set.union(*per_topic) - complete
+    assert summary["incomplete_samples"] == len(incomplete), summary
+    assert all(s > max(complete) for s in incomplete), sorted(incomplete)[:5]
     first = min(replayed)   # the subscriber may meet the new controller after its first answers
     compared = [s for s in want if s >= first and s not in incomplete]
     assert len(compared) > 0.9 * len(want)
