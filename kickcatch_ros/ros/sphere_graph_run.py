@@ -119,14 +119,7 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
     if realtime:
         return _run_realtime(spec, env, timeout_s, trace_every)
     wall = time.perf_counter()
-    env = isolated_env(env, keep_domain=True)
-    # the probe lives in this process: the same domain and localhost discovery as the nodes
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "AMENT_PREFIX_PATH") if k in env})
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-    tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
-    probe = _Probe(ctx)
+    env, ctx, tmp, probe = _session(env)
     try:
         # a generous handshake: a stalled controller must not let the plant step without it
         # the first sample is offered again every 2 s until answered (the probe may match late)
@@ -163,6 +156,17 @@ def run_graph(spec: RunSpec, env: dict[str, str] | None = None, timeout_s: float
     return _result(spec, probe, rejected, end_ns, trace_every, time.perf_counter() - wall)
 
 
+def _session(env):
+    """(isolated env, rclpy context, temporary directory, probe) of one run; the probe
+    lives in this process, with the same domain and localhost discovery as the nodes."""
+    env = isolated_env(env, keep_domain=True)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                           "AMENT_PREFIX_PATH") if k in env})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    return env, ctx, tempfile.TemporaryDirectory(prefix="sphere_run_"), _Probe(ctx)
+
+
 def _overrides(spec: RunSpec, tmp: Path, ctl_mode: list[str], plant_mode: list[str]):
     """(controller, plant) -p overrides of ``spec`` after each node's clock-mode ones."""
     ctl = [*ctl_mode, _p("wait_for_reference", True)]
@@ -177,13 +181,7 @@ def _overrides(spec: RunSpec, tmp: Path, ctl_mode: list[str], plant_mode: list[s
 def _run_realtime(spec: RunSpec, env, timeout_s: float, trace_every: int) -> dict:
     """run_graph in real time; see there."""
     wall = time.perf_counter()
-    env = isolated_env(env, keep_domain=True)
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "AMENT_PREFIX_PATH") if k in env})
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-    tmp = tempfile.TemporaryDirectory(prefix="sphere_run_")
-    probe = _Probe(ctx)
+    env, ctx, tmp, probe = _session(env)
     try:
         ctl_over, plant_over = _overrides(
             spec, Path(tmp.name), [_p("use_sim_time", False), *realtime_cores("sphere_controller")],
