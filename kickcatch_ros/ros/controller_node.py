@@ -562,9 +562,10 @@ class MagneticControllerNode(Node):
                 mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
                 reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
         if (m.handle is not None and m.handle.is_cancel_requested and self.ctrl.mode == "settle"
+                and abs(self.z_hat - m.goal_z) <= self.ctrl.settings.settle_pos_tol
                 and not m.done.done()):
-            # canceled in flight: the catch is finished (tracking ends at the goal), then
-            # the coils go off instead of settling
+            # canceled in flight: the catch is finished (tracking to the goal, held until the
+            # mass is within settle_pos_tol of it), then the coils go off without the dwell
             self.ctrl.abort()
             m.z_final, m.t_end = self.z_hat, t
             m.done.set_result(f"canceled: caught, coils off at {t - m.t_start:.4f} s")
