@@ -184,29 +184,12 @@ def test_real_time_samples_stamped_far_from_now_are_not_controlled(rt_rig):
 
 
 def test_goal_away_from_a_resting_position_is_refused(rig):
-    """A MoveTo goal while the mass hangs between wells (3.8 mm) is accepted, then aborted
-    with the reason; nothing moves (the coils stay at 0 V)."""
-    from action_msgs.msg import GoalStatus
-    from kickcatch_interfaces.action import MoveTo
-    from rclpy.action import ActionClient
+    """The resting-position judgement a MoveTo goal starts from (the goal itself, through
+    processes, is in test_move_lifecycle.py)."""
     node, fake, ex = rig
     assert node.resting_label(2.5086e-3) == pytest.approx(node.stable[0])
     assert node.resting_label(0.0) == "rest"
-    client = ActionClient(fake.node, MoveTo, TOPICS["move_to"])
-    k, end = 0, time.monotonic() + 30.0      # the first samples may precede DDS discovery
-    while node.steps < 30 and time.monotonic() < end:
-        fake.sample(k * 500_000, z=3.8e-3)
-        spin_for(ex, 0.002)
-        k += 1
-    assert node.steps >= 30
-    assert spin_until(ex, client.server_is_ready, 30.0)
-    sent = client.send_goal_async(MoveTo.Goal(goal_index=1, kick_voltage=math.nan))
-    assert spin_until(ex, sent.done, 10.0) and sent.result().accepted
-    result = sent.result().get_result_async()
-    assert spin_until(ex, result.done, 10.0)
-    assert result.result().status == GoalStatus.STATUS_ABORTED
-    assert "not at a resting position" in result.result().result.message
-    assert all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
+    assert node.resting_label(3.8e-3) is None
 
 
 def spin_until(ex, cond, timeout):
