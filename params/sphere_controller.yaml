@@ -9,6 +9,7 @@ sphere_controller:
     answer_samples: true              # 0 V on sphere/cmd/beam_voltage per sample (the lock-step handshake)
     state_file: ""                    # learned state (JSON): ~/save_state writes it
     load_state: false                 # start pre-learned from state_file
+    state_dir: ""                     # ~/save_state writes requested paths only in here
     wait_for_reference: false         # true: no answer (lock-step: no plant time) before a sphere/reference message
     diagnostics_period_s: 0.1         # s wall between /diagnostics messages
     cpu_core: -1                      # core of this process and its threads; -1 = any

@@ -337,19 +337,24 @@ def replay_under_fuzzed_pauses(fz, spin, bag, env):
     toggle = fz.node.create_client(Trigger, "/replayer/toggle_paused")
     with Graph(env, echo=False) as g:
         rep = g.start("replayer", "replayer", ["--ros-args", "-p", f"bag:={bag.path}",
-                                               "-p", "rate:=5.0", "-p", "wait_for_subscribers_s:=0.0"])
+                                               "-p", "rate:=5.0", "-p", "start_paused:=true",
+                                               "-p", "wait_for_subscribers_s:=0.0"])
         assert set_paused.wait_for_service(timeout_sec=30.0) and toggle.wait_for_service(30.0)
-        futs = []
+        futs = {"set": [], "toggle": []}
         for i in range(300):
-            if i % 2:
+            # at most MAX_OPEN requests open per service: beyond the service's keep-last
+            # 10, DDS drops a request before the replayer sees it (found when the
+            # replayer, busy publishing, answered slower than 5 ms)
+            key = "set" if i % 2 else "toggle"
+            assert wait_until(lambda: Fuzzer.open_requests(futs[key]) < MAX_OPEN, 30.0)
+            if key == "set":
                 req = SetBool.Request(data=bool(fz.d.rng.random() < 0.5))
-                futs.append(spin.call(set_paused.call_async, req))
+                futs[key].append(spin.call(set_paused.call_async, req))
             else:
-                futs.append(spin.call(toggle.call_async, Trigger.Request()))
+                futs[key].append(spin.call(toggle.call_async, Trigger.Request()))
             time.sleep(0.005)
-            if rep.proc.poll() is not None:
-                break
-        assert wait_until(lambda: all(f.done() for f in futs), 60.0)
+            assert rep.proc.poll() is None, "the replayer ended while paused requests were open"
+        assert wait_until(lambda: all(f.done() for f in futs["set"] + futs["toggle"]), 60.0)
         while rep.proc.poll() is None:        # play it out
             spin.call(set_paused.call_async, SetBool.Request(data=False))
             time.sleep(0.5)

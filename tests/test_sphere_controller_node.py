@@ -204,17 +204,20 @@ def discrete_params(table):
 
 
 @pytest.fixture(scope="class")
-def discrete_graph(context, table):
-    """Lock-step graph: discrete plant (table, seed, 12 deg mismatch), controller with REF0."""
+def discrete_graph(context, table, tmp_path_factory):
+    """Lock-step graph: discrete plant (table, seed, 12 deg mismatch), controller with REF0
+    (its ~/save_state confined to ``g.state_dir``)."""
     probe = Probe(context, "sphere_probe")
     g = Graph(dict(os.environ), echo=False)
+    g.state_dir = tmp_path_factory.mktemp("state")
     try:
         def ready():
             assert wait_until(lambda: probe.node.count_publishers(KICK_TOPIC) >= 1
                               and probe.ref_pub.get_subscription_count() >= 1, 60.0), \
                 nodes["sphere_controller"].lines[-10:]
         nodes = {}
-        nodes.update(start_nodes(g, discrete_params(table), which=("sphere_controller",)))
+        nodes.update(start_nodes(g, {**discrete_params(table), "state_dir": str(g.state_dir)},
+                                 which=("sphere_controller",)))
         ready()
         nodes.update(start_nodes(g, discrete_params(table), which=("plant_simulator",)))
         yield g, nodes, probe
@@ -371,9 +374,10 @@ class TestDiscreteGraph:
         # (basic mode learns nothing, so the state stays put while the sphere keeps kicking)
         ctrl_flat = load_params([PARAMS_DIR / f for f in PARAM_FILES], "sphere_controller")
         fresh = SphereActionController(ActionControlSettings.from_flat(ctrl_flat))
-        path = tmp_path / "sub" / "state.json"
-        res = probe.call(probe.save, SaveControllerState.Request(path=str(path)))
-        assert res.success and res.path == str(path), res.message
+        state_dir = g.state_dir
+        path = state_dir / "sub" / "state.json"
+        res = probe.call(probe.save, SaveControllerState.Request(path="sub/state.json"))
+        assert res.success and res.path == str(path.resolve()), res.message
         state = json.loads(path.read_text())
         c = SphereActionController(ActionControlSettings.from_flat(ctrl_flat))
         c.load(path)
@@ -386,10 +390,18 @@ class TestDiscreteGraph:
 
         res = probe.call(probe.reset, Trigger.Request())
         assert res.success, res.message
-        res = probe.call(probe.save, SaveControllerState.Request(path=str(tmp_path / "reset.json")))
+        res = probe.call(probe.save, SaveControllerState.Request(path="reset.json"))
         assert res.success
-        assert json.loads((tmp_path / "reset.json").read_text()) == json.loads(
+        assert json.loads((state_dir / "reset.json").read_text()) == json.loads(
             json.dumps(fresh.state_dict()))
+        # a client on the network writes nothing outside state_dir, and nothing but JSON
+        outside = tmp_path / "outside.json"
+        for bad in (str(outside), "../outside.json", "sub/../../outside.json", "state.txt",
+                    "sub", ""):
+            res = probe.call(probe.save, SaveControllerState.Request(path=bad))
+            assert not res.success and res.message, bad
+        assert not outside.exists()
+        assert sorted(p.name for p in state_dir.rglob("*")) == ["reset.json", "state.json", "sub"]
 
         res = probe.call(probe.mode, SetControllerMode.Request(mode="extended"))
         assert res.success, res.message
@@ -499,3 +511,18 @@ def test_full_fidelity_lockstep_graph(context):
             assert not has_line(plant, "rejected") and not has_line(plant, "safe state")
     finally:
         probe.close()
+
+
+def test_save_path_stays_inside_state_dir(tmp_path):
+    """~/save_state's rule, without the graph: state_file for an empty request, a relative
+    .json path inside state_dir (or state_file's directory), nothing else."""
+    from kickcatch_ros.ros.sphere_controller_node import save_path
+    (tmp_path / "link").symlink_to("/")
+    assert save_path("", str(tmp_path / "s.json"), "") == tmp_path / "s.json"
+    assert save_path("a/b.json", "", str(tmp_path)) == (tmp_path / "a" / "b.json").resolve()
+    assert save_path("b.json", str(tmp_path / "s.json"), "") == (tmp_path / "b.json").resolve()
+    for bad, dir_ in (("", ""), ("b.json", ""), ("/etc/b.json", str(tmp_path)),
+                      ("../b.json", str(tmp_path)), ("link/etc/b.json", str(tmp_path)),
+                      ("b.yaml", str(tmp_path)), (".json", str(tmp_path))):
+        with pytest.raises(ValueError):
+            save_path(bad, "", dir_)

@@ -16,7 +16,9 @@ Reference: ``sphere/reference`` (SphereReference, latched), constant or
 time-varying; the ``reference`` parameter until one arrives, or, with
 ``wait_for_reference``, no answer at all until then (in lock-step plant time
 waits at its first sample). Services:
-``~/save_state`` (SaveControllerState), ``~/reset_state`` (std_srvs/Trigger),
+``~/save_state`` (SaveControllerState: a relative ``.json`` path inside
+``state_dir``, or empty for ``state_file``; anything else is refused, so a
+client on the network cannot write elsewhere), ``~/reset_state`` (std_srvs/Trigger),
 ``~/set_mode`` (SetControllerMode: basic | extended, learned state kept).
 A steady-clock watchdog: no measurement for ``stale_timeout_s`` -> an ERROR
 diagnostic until data return and, in real time, no kick (the rest window is
@@ -25,6 +27,7 @@ dropped; under sim time plant time stops with the samples, so the window is kept
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -66,6 +69,8 @@ SPECS = (
     ParamSpec("state_file", "str", "learned state (JSON) for ~/save_state and load_state",
               default=""),
     ParamSpec("load_state", "bool", "start from the learned state in state_file", default=False),
+    ParamSpec("state_dir", "str", "the only directory ~/save_state writes a requested path in "
+              "(empty: the directory of state_file; both empty: only state_file)", default=""),
     ParamSpec("wait_for_reference", "bool", "hold every answer until a sphere/reference message "
               "arrived (lock-step: plant time waits too)", default=False),
     ParamSpec("diagnostics_period_s", "float", "s wall between /diagnostics", 0.01, 60.0,
@@ -74,6 +79,27 @@ SPECS = (
               default="events"),
     *PROCESS_SPECS,
 )
+
+
+def save_path(requested: str, state_file: str, state_dir: str) -> Path:
+    """The file ~/save_state may write: ``state_file`` for an empty request, else a
+    relative ``.json`` path that stays inside ``state_dir`` (default: state_file's
+    directory) once resolved. Raises ValueError with the reason otherwise."""
+    if not requested:
+        if not state_file:
+            raise ValueError("no path given and state_file is empty")
+        return Path(state_file)
+    root = state_dir or (str(Path(state_file).parent) if state_file else "")
+    if not root:
+        raise ValueError("a path was given but neither state_dir nor state_file is set")
+    rel = Path(requested)
+    if rel.is_absolute() or rel.suffix != ".json":
+        raise ValueError(f"path '{requested}' must be relative to state_dir and end in .json")
+    base = Path(root).resolve()
+    path = (base / rel).resolve()
+    if base not in path.parents:
+        raise ValueError(f"path '{requested}' leaves state_dir {base}")
+    return path
 
 
 def _vec(v) -> Vector3:
@@ -222,17 +248,16 @@ class SphereControllerNode(Node):
 
     # -------------------------------------------------------------- services
     def on_save(self, req, res):
-        path = req.path or self.p["state_file"]
-        if not path:
-            self.refused_requests += 1
-            res.success, res.message = False, "no path given and state_file is empty"
-            return res
         try:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            self.ctrl.save(path)
-        except OSError as exc:
+            path = save_path(req.path, self.p["state_file"], self.p["state_dir"])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp")
+            self.ctrl.save(tmp)
+            os.replace(tmp, path)            # a reader never sees half a file
+        except (ValueError, OSError) as exc:
             self.refused_requests += 1
-            res.success, res.message = False, f"cannot write {path}: {exc}"
+            self.get_logger().warn(f"save_state refused: {exc}", throttle_duration_sec=1.0)
+            res.success, res.message = False, str(exc)
             return res
         res.success, res.message, res.path = True, "saved", str(path)
         return res
