@@ -87,7 +87,7 @@ class LoopStats:
     """Counters of the sample stream as the controller saw it (/diagnostics)."""
 
     dropped: int = 0        # samples that never reached the controller (or were replaced)
-    resyncs: int = 0        # stamps went backwards: a restarted plant
+    resyncs: int = 0        # stamps went backwards or jumped a gap: a restarted plant
     off_grid: int = 0       # stamp steps that are no multiple of the sample period
     invalid: int = 0        # samples with a non-finite or misshaped measurement (0 V answered)
     not_current: int = 0    # real time: samples stamped too far from now, not controlled
@@ -222,8 +222,8 @@ class MagneticControllerNode(Node):
 
         In real time only the newest sample is answered (keep-last 1 subscriptions);
         samples that never arrived are counted and predicted over with the commands the
-        plant applied. Stamps
-        that go backwards mean a restarted plant: the controller starts afresh.
+        plant applied. Stamps that go backwards, or jump ahead by more than
+        stale_timeout_s, mean a restarted plant: the controller starts afresh.
         """
         if self._pos is None or self._cur is None or self._pos[0] != self._cur[0]:
             return
@@ -234,7 +234,9 @@ class MagneticControllerNode(Node):
         if not self._is_current(ns):
             self._pos = self._cur = None
             return
-        if self._last_ns >= 0 and not self._check_spacing(ns):
+        if self._last_ns >= 0 and ns - self._last_ns > self.p["stale_timeout_s"] * 1e9:
+            self._resync_after_gap(ns)
+        elif self._last_ns >= 0 and not self._check_spacing(ns):
             return
         self._last_ns, self._last_wall = ns, time.monotonic()
         if self._stale:
@@ -281,6 +283,16 @@ class MagneticControllerNode(Node):
         for k in range(1, gap + 1):
             self.ctrl.missed((self._last_ns + k * self.dt_ns) * 1e-9)
         return True
+
+    def _resync_after_gap(self, ns: int) -> None:
+        """Samples resume after more than stale_timeout_s of sample time (a plant restarted
+        or stalled in real time, a rig rebooted): predicting over the gap is meaningless,
+        so the core starts afresh from this sample."""
+        self.loop.resyncs += 1
+        self.get_logger().error(
+            f"sensor stamps jumped {(ns - self._last_ns) * 1e-9:.4f} s ahead (a restarted or "
+            "stalled plant?): controller restarted from this sample, any move aborted")
+        self._restart_core("aborted: sensor data resumed after a gap (plant restarted?)")
 
     def _restart_core(self, reason: str) -> None:
         """A fresh controller core (coils off); a running move ends with ``reason``."""
