@@ -35,7 +35,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         exe = executable(args.executable, env)
     except LaunchError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return 2
     os.execve(str(exe), [str(exe), *args.args], env)
     return 1  # not reached
 
@@ -89,8 +89,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="kickcatch", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    from kickcatch_ros.cli_types import PIEZO_U_MAX_V, Parser, number
+
+    # Parser: a usage error is one stderr line, exit 2; sub-parsers inherit the class.
+    parser = Parser(prog="kickcatch", description=__doc__,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     from kickcatch_ros.sphere.cli import add_subcommands as add_sphere
     add_sphere(sub)
@@ -127,8 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the main job: plant and commander as separate processes")
     demo.add_argument("--open-loop", action="store_true",
                       help="plant and open_loop_kick only: one kick with the coils off")
-    demo.add_argument("--kick-voltage", type=float, default=None,
-                      help="piezo peak voltage U_p for moves from rest, V (default: as planned)")
+    demo.add_argument("--kick-voltage", type=number(0, PIEZO_U_MAX_V, unit="V"), default=None,
+                      help=f"piezo peak voltage U_p for moves from rest, 0..{PIEZO_U_MAX_V:g} V "
+                           "(default: as planned)")
     demo.add_argument("--quiet", action="store_true", help="do not echo the nodes' logs")
     demo.add_argument("--no-sphere", action="store_true",
                       help="skip the sphere setpoint run after the tour")
@@ -146,12 +150,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from kickcatch_ros.settings import SettingsError
+
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["plan-library"]:  # its own parser, options and --help included
-        from kickcatch_ros.magnetic.planner import main_library
-        return main_library(argv[1:])
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        if argv[:1] == ["plan-library"]:  # its own parser, options and --help included
+            from kickcatch_ros.magnetic.planner import main_library
+            return main_library(argv[1:])
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except SettingsError as exc:        # a bad option value deep in a command: one line
+        print(f"kickcatch {argv[0] if argv else ''}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

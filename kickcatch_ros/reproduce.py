@@ -1029,11 +1029,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(list_registry(args.quick))
         return 0
     try:
+        select(EXPERIMENTS, args.only)            # unknown names, before any output
+        Path(args.out).mkdir(parents=True, exist_ok=True)
         rc, summary = reproduce(Path(args.out), quick=args.quick, only=args.only,
                                 timeout_s=args.timeout_s, progress=not args.quiet)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"kickcatch reproduce: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:                        # --out not writable, disk full, ...
+        print(f"kickcatch reproduce: error: {exc}", file=sys.stderr)
+        return 1
     e = summary["experiments"]
     print(f"{summary['claims']} claims: {summary['agree']} agree, {summary['differ']} differ, "
           f"{summary['not_measured']} not measured, {summary['not_run']} not run; experiments "
@@ -1047,6 +1052,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
     """Add ``reproduce`` to a ``kickcatch`` sub-parser set."""
+    from kickcatch_ros.cli_types import number
+
     p = subparsers.add_parser("reproduce", help="run the papers' experiments; REPORT.md of "
                                                 "the claims against this model",
                               description=__doc__,
@@ -1055,7 +1062,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small grids: a few minutes on 2 cores")
     p.add_argument("--only", nargs="+", metavar="NAME",
                    help="experiments by name, paper (magnetic, sphere) or tag (equilibria)")
-    p.add_argument("--timeout-s", type=float, default=None, help="s wall per experiment")
+    p.add_argument("--timeout-s", type=number(0, 86400, lo_open=True, unit="s"), default=None,
+                   help="s wall per experiment")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON summary")
     p.add_argument("--list", action="store_true", help="list the experiments and exit")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")

@@ -23,6 +23,8 @@ import json
 import os
 import sys
 
+from kickcatch_ros.cli_types import number
+
 
 def _ros_args(params: dict, extra: list[str] = ()) -> list[str]:
     args = ["--ros-args"]
@@ -148,7 +150,11 @@ def _reading(p: argparse.ArgumentParser, json_flag: bool = True) -> None:
 
 
 def add_subcommands(subparsers) -> None:
-    """Add ``bag`` with its subcommands to a ``kickcatch`` sub-parser set."""
+    """Add ``bag`` with its subcommands to a ``kickcatch`` sub-parser set.
+
+    Numeric options take the ranges of the recorder's and replayer's parameters
+    (kickcatch_ros.ros.recorder_node / replayer_node SPECS), checked here already.
+    """
     bag = subparsers.add_parser("bag", help="record, play, inspect, export and plot rosbag2 bags",
                                 description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -160,14 +166,16 @@ def add_subcommands(subparsers) -> None:
     rec.add_argument("--exclude", nargs="+", help="topics never recorded")
     rec.add_argument("--use-sim-time", action="store_true",
                      help="stamp records with /clock (lock-step runs); nothing before it")
-    rec.add_argument("--max-bag-size", type=int, default=0, help="bytes per split (0 = no limit)")
-    rec.add_argument("--max-bag-duration", type=float, default=0.0,
+    rec.add_argument("--max-bag-size", type=number(0, 2**62, integer=True, unit="bytes"), default=0,
+                     help="bytes per split (0 = no limit)")
+    rec.add_argument("--max-bag-duration", type=number(0, 1e9, unit="s"), default=0.0,
                      help="s of record time per split (0 = no limit)")
-    rec.add_argument("--chunk-size", type=int, default=256 * 1024, help="MCAP chunk bytes")
+    rec.add_argument("--chunk-size", type=number(512, 2**30, integer=True, unit="bytes"),
+                     default=256 * 1024, help="MCAP chunk bytes")
     rec.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    rec.add_argument("--discovery-period", type=float, default=0.1,
+    rec.add_argument("--discovery-period", type=number(0.01, 60, unit="s"), default=0.1,
                      help="s between searches for new topics")
-    rec.add_argument("--duration", type=float, default=0.0,
+    rec.add_argument("--duration", type=number(0, 1e9, unit="s"), default=0.0,
                      help="s wall to record, then close, counted from the first message "
                           "written (the recorder is subscribed and a message came; with "
                           "--use-sim-time the first after /clock); messages that reach the "
@@ -178,18 +186,19 @@ def add_subcommands(subparsers) -> None:
 
     play = sub.add_parser("play", help="publish a bag again (the replayer node)")
     play.add_argument("bag", help="bag directory")
-    play.add_argument("--rate", type=float, default=1.0, help="rate factor")
+    play.add_argument("--rate", type=number(1e-3, 1e3), default=1.0, help="rate factor")
     play.add_argument("--topics", nargs="+", help="topics to play (default: all)")
     play.add_argument("--exclude", nargs="+", help="topics not played")
-    play.add_argument("--clock", type=float, default=0.0, metavar="HZ",
+    play.add_argument("--clock", type=number(0, 1e4, unit="Hz"), default=0.0, metavar="HZ",
                       help="publish /clock from bag time at HZ (like ros2 bag play --clock)")
     play.add_argument("--remap", action="append", metavar="FROM:=TO", help="rename a topic")
     play.add_argument("--start-paused", action="store_true",
                       help="wait for ~/set_paused false (std_srvs/SetBool)")
     play.add_argument("--lockstep-topic", help="lock-step replay: wait for this answer topic "
                       "stamped with each sample's time (e.g. magnetic/cmd/coil_voltage)")
-    play.add_argument("--lockstep-timeout", type=float, default=0.5, help="s per answer")
-    play.add_argument("--wait-for-subscribers", type=float, default=2.0,
+    play.add_argument("--lockstep-timeout", type=number(1e-3, 600, unit="s"), default=0.5,
+                      help="s per answer")
+    play.add_argument("--wait-for-subscribers", type=number(0, 600, unit="s"), default=2.0,
                       help="s to wait for subscribers before playing")
     play.add_argument("--recover", action="store_true", help="play a damaged bag's readable part")
     play.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",

@@ -20,6 +20,15 @@ import argparse
 import json
 import math
 
+from kickcatch_ros.cli_types import (N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, SEED_MAX, TUBE_CAP_M,
+                                     Parser, number)
+
+# Option values (cli_types.number: finite, in range, else one usage-error line, exit 2).
+N_SIGMA = number(N_SIGMA_MIN, N_SIGMA_MAX, integer=True)    # the planner service's bounds
+KICK_V = number(0, PIEZO_U_MAX_V, unit="V")                  # piezo U_p, Table 3 U_max
+HEIGHT_M = number(0, TUBE_CAP_M, unit="m")                   # inside the tube, as the planner
+T_F_MS = number(2, 100, unit="ms")                           # the planner's T_min..T_max
+
 
 def _setup_name(value: str) -> str:
     return f"setup{value}" if value.isdigit() else value
@@ -50,20 +59,20 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setup", default="1", help="Table 2 setup: 1..4 or setupN (default 1)")
     p.add_argument("--out", default="out/experiments", help="directory for the PNG plots")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
-    p.add_argument("--n-starts", type=int, default=3,
+    p.add_argument("--n-starts", type=number(1, 100, integer=True), default=3,
                    help="planner cold starts per plan (default 3)")
-    p.add_argument("--t-guesses-ms", type=float, nargs="*", default=[4.0, 8.0, 16.0],
+    p.add_argument("--t-guesses-ms", type=T_F_MS, nargs="*", default=[4.0, 8.0, 16.0],
                    help="extra single IPOPT runs from these T_f guesses, ms (default 4 8 16; "
                         "none: give the option without values)")
     p.add_argument("--no-continuation", action="store_true",
                    help="do not restart plans from the neighbouring solutions")
-    p.add_argument("--max-wall-s", type=float, default=None,
+    p.add_argument("--max-wall-s", type=number(0.1, 600, unit="s"), default=None,
                    help="s wall per IPOPT run (default: trajectory_planner.yaml, at most 10)")
-    p.add_argument("--q-min", type=int, default=None,
+    p.add_argument("--q-min", type=number(1, 10000, integer=True), default=None,
                    help="minimum planner sample intervals (default: the planner's, 80)")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--seed", type=number(0, SEED_MAX, integer=True), default=None,
                    help="plant seed of sensor noise and kick scatter (default: plant_simulator.yaml)")
-    p.add_argument("--hold-after-ms", type=float, default=20.0,
+    p.add_argument("--hold-after-ms", type=number(0, 1000, unit="ms"), default=20.0,
                    help="ms of coils off watched after each switch-off (default 20)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
@@ -155,7 +164,14 @@ def _transition(s: str):
         p = p.strip()
         if p == "rest":
             return "rest"
-        return ("index", int(p)) if p.isdigit() else float(p)
+        if p.isdigit():
+            return "index", int(p)
+        try:
+            return HEIGHT_M(p)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"expected 'rest', a stable-equilibrium index or a height in "
+                f"[0, {TUBE_CAP_M:g}] m, got '{p}' in '{s}'") from None
     return one(parts[0]), one(parts[1])
 
 
@@ -164,6 +180,12 @@ def cmd_sigma_sweep(args) -> int:
 
     ctx = _context(args)
     trans = None
+    bad = [p[1] for t in args.transitions or () for p in t
+           if isinstance(p, tuple) and p[1] >= len(ctx.stable)]
+    if bad:
+        from kickcatch_ros.settings import SettingsError
+        raise SettingsError(f"argument --transitions: index {bad[0]} is not a stable "
+                            f"equilibrium of {ctx.setup} (0..{len(ctx.stable) - 1})")
     if args.transitions:
         res = lambda p: ctx.stable[p[1]] if isinstance(p, tuple) else p  # noqa: E731
         trans = [(res(a), res(b)) for a, b in args.transitions]
@@ -209,12 +231,12 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
                         description="Fig. 7. JSON keys: see kickcatch_ros.magnetic.experiments."
                                     "kick_sweep (targets[].runs[], targets[].summary).")
     _common(ks)
-    ks.add_argument("--target", type=float, nargs="+", default=None, metavar="M",
+    ks.add_argument("--target", type=HEIGHT_M, nargs="+", default=None, metavar="M",
                     help="target height(s) in m (default: every stable equilibrium)")
-    ks.add_argument("--voltages", type=float, nargs="+", default=[0, 10, 20, 30, 50, 100],
+    ks.add_argument("--voltages", type=KICK_V, nargs="+", default=[0, 10, 20, 30, 50, 100],
                     metavar="V", help="kick voltages, 0 = no kick (default 0 10 20 30 50 100)")
-    ks.add_argument("--n-sigma", type=int, default=4, help="sigma parameters (paper: 4)")
-    ks.add_argument("--kick-scatter", type=float, default=None,
+    ks.add_argument("--n-sigma", type=N_SIGMA, default=4, help="sigma parameters (paper: 4)")
+    ks.add_argument("--kick-scatter", type=number(0, 1), default=None,
                     help="relative kick scatter (default: plant_simulator.yaml, 0.02)")
     ks.set_defaults(func=cmd_kick_sweep)
 
@@ -222,14 +244,14 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
                         description="Fig. 8. JSON keys: see kickcatch_ros.magnetic.experiments."
                                     "kick_mismatch (plan, runs[], all_converged).")
     _common(km)
-    km.add_argument("--target", type=float, default=None, metavar="M",
+    km.add_argument("--target", type=HEIGHT_M, default=None, metavar="M",
                     help="target height in m (default: the highest stable equilibrium)")
-    km.add_argument("--planned-voltage", type=float, default=50.0,
+    km.add_argument("--planned-voltage", type=KICK_V, default=50.0,
                     help="kick voltage of the plan, V (paper: 50)")
-    km.add_argument("--applied", type=float, nargs="+", default=[40, 45, 50, 55, 60],
+    km.add_argument("--applied", type=KICK_V, nargs="+", default=[40, 45, 50, 55, 60],
                     metavar="V", help="voltages fired (the planned one is always added)")
-    km.add_argument("--n-sigma", type=int, default=4)
-    km.add_argument("--kick-scatter", type=float, default=0.0,
+    km.add_argument("--n-sigma", type=N_SIGMA, default=4)
+    km.add_argument("--kick-scatter", type=number(-1, 1), default=0.0,
                     help="relative kick scatter on top (default 0; negative: the plant's 0.02)")
     km.set_defaults(func=cmd_kick_mismatch)
 
@@ -238,7 +260,7 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
                                     "experiments.sigma_sweep (polynomial, sweep[], "
                                     "cost_ratio_to_polynomial).")
     _common(ss)
-    ss.add_argument("--n-sigma", type=int, nargs="+", default=[1, 2, 4, 10, 20], metavar="S",
+    ss.add_argument("--n-sigma", type=N_SIGMA, nargs="+", default=[1, 2, 4, 10, 20], metavar="S",
                     help="numbers of sigma parameters (default 1 2 4 10 20)")
     ss.add_argument("--transitions", type=_transition, nargs="+", default=None,
                     metavar="A:B", help="transitions, 'rest' or a stable-equilibrium index "
@@ -247,7 +269,7 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
     ss.add_argument("--no-polynomial", action="store_true", help="skip the polynomial baseline")
     ss.add_argument("--no-run", action="store_true",
                     help="plan only, do not run the plans through plant and controller")
-    ss.add_argument("--fig10", type=int, nargs="*", default=[2, 20], metavar="S",
+    ss.add_argument("--fig10", type=N_SIGMA, nargs="*", default=[2, 20], metavar="S",
                     help="s values shown in Fig. 10 next to the polynomial (default 2 20)")
     ss.set_defaults(func=cmd_sigma_sweep)
     from kickcatch_ros.sphere.control_cli import add_experiments as add_sphere
@@ -257,7 +279,7 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Standalone entry (``python -m kickcatch_ros.magnetic.experiments_cli experiment ...``)."""
-    parser = argparse.ArgumentParser(prog="kickcatch")
+    parser = Parser(prog="kickcatch")
     add_subcommands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     return args.func(args)

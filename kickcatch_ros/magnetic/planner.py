@@ -907,17 +907,34 @@ def load_library(path: str | Path) -> dict:
 
 
 def _kick_arg(s: str):
-    return None if s.lower() == "none" else s if s == "optimise" else float(s)
+    """'none' -> None, 'optimise', or a peak voltage in [KICK_U_MIN, U_max] V (the U_p table)."""
+    from kickcatch_ros.cli_types import PIEZO_U_MAX_V, number
+
+    if s.lower() == "none":
+        return None
+    if s == "optimise":
+        return s
+    try:
+        return number(KICK_U_MIN, PIEZO_U_MAX_V, unit="V")(s)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'optimise', 'none' or a number in [{KICK_U_MIN:g}, {PIEZO_U_MAX_V:g}] V, "
+            f"got {s!r}") from None
 
 
 def main_library(argv: Sequence[str] | None = None) -> int:
     """CLI: plan and save the trajectory library of a setup; exit 1 if a transition failed."""
-    ap = argparse.ArgumentParser(description="Build the kick-and-catch trajectory library.")
+    from kickcatch_ros.cli_types import N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, Parser, number
+
+    ap = Parser(prog="kickcatch plan-library",
+                description="Build the kick-and-catch trajectory library.")
     ap.add_argument("--setup", default="setup1")
     ap.add_argument("--out", required=True, help="output .npz file")
-    ap.add_argument("--n-sigma", type=int, default=4)
+    ap.add_argument("--n-sigma", type=number(N_SIGMA_MIN, N_SIGMA_MAX, integer=True), default=4,
+                    help=f"sigma parameters, {N_SIGMA_MIN}..{N_SIGMA_MAX} (default 4)")
     ap.add_argument("--kick-voltage", type=_kick_arg, default="optimise",
-                    help="'optimise' (default), a peak voltage in V, or 'none'")
+                    help=f"'optimise' (default), a peak voltage {KICK_U_MIN:g}..{PIEZO_U_MAX_V:g} "
+                         "V, or 'none'")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     res = build_library(a.setup, a.out, a.n_sigma, progress=not a.no_progress,

@@ -20,6 +20,8 @@ import math
 import sys
 from pathlib import Path
 
+from kickcatch_ros.cli_types import SEED_MAX, SPHERE_U_MAX_V, number
+
 PAPER = {"pull_in_v": "40-45", "width_deg": 0.54, "alpha_deg": 0.39, "settle_ms": 50}
 
 
@@ -180,14 +182,23 @@ def cmd_primitives(args) -> int:
 
 # --- parser ---------------------------------------------------------------------------------------
 
+# Option values (cli_types.number: finite, in range, else one usage-error line, exit 2).
+BEAM_V = number(0, SPHERE_U_MAX_V, unit="V")              # Section 4.1 maximum beam voltage
+PULSE_MS = number(0, 1000, lo_open=True, unit="ms")       # pulse width
+ANGLE_DEG = number(-90, 90, lo_open=True, hi_open=True, unit="deg")   # initial rotation
+# grid points per normal axis: one point only has no sector point off the mirror line
+N_POINTS = number(2, 101, integer=True)
+WORKERS = number(1, 64, integer=True)
+
 def _common(p: argparse.ArgumentParser, keys: str, workers: bool = False) -> None:
     p.add_argument("--params", nargs="+", metavar="YAML",
                    help="sphere parameter files, later ones override (default params/sphere_actuator.yaml)")
     p.add_argument("--out", default="out/sphere", help="directory for PNG plots and files")
     p.add_argument("--json", action="store_true", help=f"last stdout line: one JSON object with {keys}")
-    p.add_argument("--window", type=float, default=100.0, help="ms simulated per kick (default 100)")
+    p.add_argument("--window", type=number(0, 10000, lo_open=True, unit="ms"), default=100.0,
+                   help="ms simulated per kick (default 100)")
     if workers:
-        p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+        p.add_argument("--workers", type=WORKERS, default=2, help="processes (default 2)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -202,10 +213,13 @@ def add_subcommands(subparsers) -> None:
     _common(pi, "pull_in_v, pull_in_bracket_v [lo, hi] V, pull_in_alone_v, pull_in_alone_bracket_v "
                 "(beams without sphere), width_ms, runs [{voltage_v, pulled_in, t_pull_in_ms, lift_um, "
                 "flight, phi_max_mrad}], figures")
-    pi.add_argument("--voltages", type=float, nargs="+", default=[30, 35, 40, 45, 50, 55, 60, 65, 70])
-    pi.add_argument("--width-ms", type=float, default=5.0, help="pulse width, ms")
-    pi.add_argument("--duration-ms", type=float, default=10.0, help="simulated time per trace, ms")
-    pi.add_argument("--tol", type=float, default=0.25, help="bisection tolerance, V")
+    pi.add_argument("--voltages", type=BEAM_V, nargs="+", default=[30, 35, 40, 45, 50, 55, 60, 65, 70])
+    pi.add_argument("--width-ms", type=PULSE_MS, default=5.0, help="pulse width, ms")
+    pi.add_argument("--duration-ms", type=number(0, 1000, lo_open=True, unit="ms"), default=10.0,
+                    help="simulated time per trace, ms")
+    # the bisection stops at hi - lo <= tol: a tolerance below float resolution never ends
+    pi.add_argument("--tol", type=number(1e-3, SPHERE_U_MAX_V, unit="V"), default=0.25,
+                    help="bisection tolerance, V")
     pi.add_argument("--no-alone", action="store_true", help="skip the beams-without-sphere threshold")
     pi.set_defaults(func=cmd_pull_in)
 
@@ -213,15 +227,15 @@ def add_subcommands(subparsers) -> None:
     _common(k, "n0, n1, dn (surface normal, eq. 53), width_deg (signed Psi), along_deg, direction_deg, "
                "direction_error_deg, perp, psi1_deg [alpha, beta, gamma], settle_ms, drift_dn, cpu_s, "
                "alpha0_deg, beta0_deg, kick {...}, window_ms, figures")
-    k.add_argument("--v-low", type=float, default=35.0, help="V on the low pair (beams 1-2 for action 0)")
-    k.add_argument("--v-high", type=float, default=80.0, help="V on the high pair (beams 3-4)")
-    k.add_argument("--width", type=float, nargs="+", default=[2.0], metavar="MS",
+    k.add_argument("--v-low", type=BEAM_V, default=35.0, help="V on the low pair (beams 1-2 for action 0)")
+    k.add_argument("--v-high", type=BEAM_V, default=80.0, help="V on the high pair (beams 3-4)")
+    k.add_argument("--width", type=PULSE_MS, nargs="+", default=[2.0], metavar="MS",
                    help="pulse width of the low pair [and of the high pair], ms")
-    k.add_argument("--delay", type=float, default=0.0, help="high-pair rising edge after the low pair's, ms")
-    k.add_argument("--alpha", type=float, default=0.0, help="initial alpha, deg")
-    k.add_argument("--beta", type=float, default=0.0, help="initial beta, deg")
+    k.add_argument("--delay", type=number(-1000, 1000, unit="ms"), default=0.0, help="high-pair rising edge after the low pair's, ms")
+    k.add_argument("--alpha", type=ANGLE_DEG, default=0.0, help="initial alpha, deg")
+    k.add_argument("--beta", type=ANGLE_DEG, default=0.0, help="initial beta, deg")
     k.add_argument("--action", type=int, default=0, choices=range(4), help="kick action 0..3")
-    k.add_argument("--v-off", type=float, default=0.0, help="offset on beam --offset-beam, V")
+    k.add_argument("--v-off", type=BEAM_V, default=0.0, help="offset on beam --offset-beam, V")
     k.add_argument("--offset-beam", type=int, default=1, choices=(1, 2), help="beam 1 or 2 (action-0 frame)")
     k.set_defaults(func=cmd_kick)
 
@@ -229,11 +243,11 @@ def add_subcommands(subparsers) -> None:
     _common(o, "width_low_ms, width_high_ms, delay_ms, width_deg (best Psi), start_width_deg, nfev, nit, "
                "history_deg, seed, maxiter, popsize, v_low, v_high, window_ms, bounds_ms, wall_s, "
                "params_hash, out", workers=True)
-    o.add_argument("--maxiter", type=int, default=4, help="generations (default 4, a few minutes)")
-    o.add_argument("--popsize", type=int, default=4, help="population = popsize x 3")
-    o.add_argument("--seed", type=int, default=1)
-    o.add_argument("--v-low", type=float, default=35.0)
-    o.add_argument("--v-high", type=float, default=80.0)
+    o.add_argument("--maxiter", type=number(1, 1000, integer=True), default=4, help="generations (default 4, a few minutes)")
+    o.add_argument("--popsize", type=number(1, 100, integer=True), default=4, help="population = popsize x 3")
+    o.add_argument("--seed", type=number(0, SEED_MAX, integer=True), default=1)
+    o.add_argument("--v-low", type=BEAM_V, default=35.0)
+    o.add_argument("--v-high", type=BEAM_V, default=80.0)
     o.add_argument("--output", help="result JSON (default OUT/optimise_pulses.json)")
     o.set_defaults(func=cmd_optimise)
 
@@ -241,9 +255,11 @@ def add_subcommands(subparsers) -> None:
     _common(off, "points [{n0, v_off, perp0, perp, width_deg, dn, converged, evals}], grid, "
                  "table_full [[v_off, beam] per y row, x column], symmetry {max_error, relative, "
                  "cases}, window_ms, scan_v, params_hash, figures, out", workers=True)
-    off.add_argument("--n-points", type=int, default=3, help="grid points per normal axis")
-    off.add_argument("--extent-deg", type=float, default=20.0, help="grid half-width, deg of tilt")
-    off.add_argument("--scan", type=float, nargs="+", default=[0.0, 4.0, 8.0, 12.0], help="v_off scan, V")
+    off.add_argument("--n-points", type=N_POINTS, default=3, help="grid points per normal axis")
+    # the grid's corners (sin e, sin e) must be normals: e < 45 deg
+    off.add_argument("--extent-deg", type=number(0, 45, lo_open=True, hi_open=True, unit="deg"),
+                     default=20.0, help="grid half-width, deg of tilt")
+    off.add_argument("--scan", type=BEAM_V, nargs="+", default=[0.0, 4.0, 8.0, 12.0], help="v_off scan, V")
     off.add_argument("--no-verify", action="store_true", help="skip the direct symmetry check")
     off.set_defaults(func=cmd_offsets)
 
@@ -251,18 +267,20 @@ def add_subcommands(subparsers) -> None:
     _common(wc, "curves {alpha: [{voltage_v, along_deg, width_deg, direction_error_deg, settle_ms}]}, "
                 "window_ms, "
                 "figures", workers=True)
-    wc.add_argument("--alphas", type=float, nargs="+", default=[0.0, 20.0, 35.0], help="deg")
-    wc.add_argument("--voltages", type=float, nargs="+", default=[40, 45, 50, 55, 60, 65, 70, 75, 80])
+    wc.add_argument("--alphas", type=ANGLE_DEG, nargs="+", default=[0.0, 20.0, 35.0], help="deg")
+    wc.add_argument("--voltages", type=BEAM_V, nargs="+", default=[40, 45, 50, 55, 60, 65, 70, 75, 80])
     wc.set_defaults(func=cmd_width_curve)
 
     pr = sub.add_parser("primitives", help="eq. (52): kick outcomes on a grid, discrete model table")
     _common(pr, "key, jsonl, npz, total, skipped, computed [[i, j, m]], complete, wall_s, kicks_per_s, "
                 "workers, figures", workers=True)
-    pr.add_argument("--n-points", type=int, default=5, help="grid points per normal axis")
-    pr.add_argument("--extent", type=float, default=0.35, help="grid half-width in x_sn, y_sn")
-    pr.add_argument("--u-k", type=float, nargs="+", default=[1.0],
+    pr.add_argument("--n-points", type=N_POINTS, default=5, help="grid points per normal axis")
+    # the grid's corners (e, e) must be normals: e < 1/sqrt(2)
+    pr.add_argument("--extent", type=number(0, 0.7, lo_open=True), default=0.35,
+                    help="grid half-width in x_sn, y_sn")
+    pr.add_argument("--u-k", type=number(0, 1), nargs="+", default=[1.0],
                     help="kick intensities in [0, 1]: V_high = 35 + u_K 45 V (default 1.0)")
     pr.add_argument("--cache-dir", help="cache directory (default --out)")
     pr.add_argument("--offsets", help="offsets.json of 'sphere offsets' to add v_off on beam 1")
-    pr.add_argument("--stop-after", type=int, help="stop after this many new points (resume later)")
+    pr.add_argument("--stop-after", type=number(0, 10**9, integer=True), help="stop after this many new points (resume later)")
     pr.set_defaults(func=cmd_primitives)

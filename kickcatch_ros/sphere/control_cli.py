@@ -20,6 +20,13 @@ import math
 import sys
 import time
 
+from kickcatch_ros.cli_types import SEED_MAX, number
+
+# Option values (cli_types.number: finite, in range, else one usage-error line, exit 2).
+DURATION_S = number(0, 3600, lo_open=True, unit="s")       # plant time per run
+PHI_MIN_DEG = number(0, 5.7, unit="deg")   # sphere_controller phi_min_rad 0..0.1 rad (5.73 deg)
+MISMATCH_DEG = number(-180, 180, unit="deg")                # kick-direction error
+
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
     w = [max(len(c[i]) for c in [header] + rows) for i in range(len(header))]
@@ -84,6 +91,10 @@ def cmd_setpoint(args) -> int:
 
 
 def cmd_tracking(args) -> int:
+    if args.skip >= args.duration:   # no samples left for the second error (NaN in the JSON)
+        from kickcatch_ros.settings import SettingsError
+        raise SettingsError(f"argument --skip: {args.skip:g} s must be below --duration "
+                            f"({args.duration:g} s)")
     from kickcatch_ros.sphere.control_experiments import plot_tracking, tracking_study
     wall = time.perf_counter()
     out = tracking_study(_table_path(args, "tracking"), mismatch_deg=args.mismatch,
@@ -106,13 +117,15 @@ def cmd_tracking(args) -> int:
 
 
 def _common(p: argparse.ArgumentParser, duration: float) -> None:
-    p.add_argument("--duration", type=float, default=duration, help=f"s plant time per run "
+    p.add_argument("--duration", type=DURATION_S, default=duration, help=f"s plant time per run "
                    f"(default {duration:g})")
     p.add_argument("--fidelity", choices=("discrete", "full"), default="discrete",
                    help="plant model (default discrete: the eq. 52 table)")
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph (plant and controller processes, lock-step)")
-    p.add_argument("--seed", type=int, default=1, help="plant seed (sensor noise)")
+    # pre-learning runs with seed + 100, within the plant's seed range
+    p.add_argument("--seed", type=number(0, SEED_MAX - 100, integer=True), default=1,
+                   help="plant seed (sensor noise)")
     p.add_argument("--out", default="out/sphere_control", help="directory for the PNG plots")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -123,22 +136,24 @@ def add_experiments(sub) -> None:
     sp = sub.add_parser("sphere-setpoint", help="sphere Figs. 13-14: setpoint control",
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     _common(sp, 3.0)
-    sp.add_argument("--phi-min", type=float, nargs="+", default=[0.05, 0.25], metavar="DEG",
+    sp.add_argument("--phi-min", type=PHI_MIN_DEG, nargs="+", default=[0.05, 0.25], metavar="DEG",
                     help="resting angles Phi_min, deg (paper: 0.05 0.25)")
-    sp.add_argument("--mismatch", type=float, nargs="+", default=[0.0, 12.0], metavar="DEG",
+    sp.add_argument("--mismatch", type=MISMATCH_DEG, nargs="+", default=[0.0, 12.0], metavar="DEG",
                     help="kick-direction errors, deg (paper: 0 and 12)")
-    sp.add_argument("--prelearn", type=float, default=20.0,
+    sp.add_argument("--prelearn", type=number(0, 3600, unit="s"), default=20.0,
                     help="s of pre-learning on the ideal model (default 20)")
     sp.set_defaults(func=cmd_setpoint)
     tr = sub.add_parser("sphere-tracking", help="sphere Fig. 15: tracking eq. (64)",
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     _common(tr, 50.0)
-    tr.add_argument("--mismatch", type=float, default=33.0, help="kick-direction error, deg")
-    tr.add_argument("--a-max", type=float, default=0.44, help="A_max of eq. (64)")
-    tr.add_argument("--f1", type=float, default=0.02, help="f_1 of eq. (64), Hz")
-    tr.add_argument("--basic-phi-min", type=float, nargs="+", default=[0.05, 0.25, 0.5],
+    tr.add_argument("--mismatch", type=MISMATCH_DEG, default=33.0, help="kick-direction error, deg")
+    tr.add_argument("--a-max", type=number(0, 1, hi_open=True), default=0.44,
+                    help="A_max of eq. (64), |n_xy| of the reference circle, < 1")
+    tr.add_argument("--f1", type=number(0, 10, unit="Hz"), default=0.02,
+                    help="f_1 of eq. (64), Hz (the reference is sampled at 20 Hz)")
+    tr.add_argument("--basic-phi-min", type=PHI_MIN_DEG, nargs="+", default=[0.05, 0.25, 0.5],
                     metavar="DEG", help="Phi_min of the basic runs; the best is compared")
-    tr.add_argument("--extended-phi-min", type=float, default=0.05, help="deg")
-    tr.add_argument("--skip", type=float, default=5.0,
+    tr.add_argument("--extended-phi-min", type=PHI_MIN_DEG, default=0.05, help="deg")
+    tr.add_argument("--skip", type=number(0, 3600, unit="s"), default=5.0,
                     help="s of the start left out of the second error (the approach from zero)")
     tr.set_defaults(func=cmd_tracking)
