@@ -32,7 +32,7 @@ DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 SPECS = (
     ParamSpec("goals", "str[]", "goal of each move: an equilibrium index or 'rest'",
               default=["0", "1", "0", "rest"]),
-    ParamSpec("kick_voltage_v", "float", "V for moves from rest; NaN = as planned", -1.0, 100.0,
+    ParamSpec("kick_voltage_v", "float", "V for moves from rest; -1 = as planned", -1.0, 100.0,
               default=-1.0),
     ParamSpec("tolerance_m", "float", "m, a transition succeeds within this final error", 1e-7,
               1e-3, default=2e-5),
