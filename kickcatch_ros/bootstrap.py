@@ -4,7 +4,7 @@ Standard library only: these steps run before the project is installed.
 
     python -m kickcatch_ros.bootstrap fix-wheel-paths
     python -m kickcatch_ros.bootstrap build-interfaces
-    python -m kickcatch_ros.bootstrap install-layout
+    python -m kickcatch_ros.bootstrap install-layout   (also writes <venv>/setup.bash)
 
 Each step names itself in its error messages and exits non-zero on failure.
 """
@@ -145,6 +145,37 @@ def install_layout(pfx: Path, repo: Path = REPO) -> list[Path]:
     return installed
 
 
+SETUP_SCRIPT = """\
+# kickcatch_ros: what ROS 2 tools (ros2cli, rqt, Foxglove bridges) need to use this venv.
+# Written by `make setup`; `kickcatch env` prints the same. Usage:  source {pfx}/setup.bash
+_kc_prefix="{pfx}"
+case ":${{AMENT_PREFIX_PATH:-}}:" in
+  *":$_kc_prefix:"*) ;;
+  *) export AMENT_PREFIX_PATH="$_kc_prefix${{AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}}" ;;
+esac
+case ":$PATH:" in
+  *":$_kc_prefix/bin:"*) ;;
+  *) export PATH="$_kc_prefix/bin:$PATH" ;;
+esac
+unset _kc_prefix
+# DDS stays on this machine unless you open it (see README)
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${{ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}}"
+# a ROS domain of this shell's own unless one is set; `kickcatch launch --keep-domain` joins it
+export ROS_DOMAIN_ID="${{ROS_DOMAIN_ID:-$(( $$ % 100 + 1 ))}}"
+"""
+
+
+def setup_script(pfx: Path) -> str:
+    """The text of ``<pfx>/setup.bash`` (bash or zsh; sourcing it twice changes nothing)."""
+    return SETUP_SCRIPT.format(pfx=pfx)
+
+
+def write_setup_script(pfx: Path) -> Path:
+    path = pfx / "setup.bash"
+    path.write_text(setup_script(pfx))
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m kickcatch_ros.bootstrap")
     parser.add_argument("step", choices=["fix-wheel-paths", "build-interfaces", "install-layout"])
@@ -160,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for exe in install_layout(args.prefix):
                 print(f"[install-layout] {exe}")
+            print(f"[install-layout] {write_setup_script(args.prefix)}")
     except StepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -5,6 +5,7 @@
     kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
     kickcatch launch magnetic|sphere [--lockstep]   a node graph, a process per node
     kickcatch demo                           the main job (see README)
+    kickcatch env                            shell lines for ros2cli: eval "$(kickcatch env)"
     kickcatch experiment kick-sweep|kick-mismatch|sigma-sweep [--json]   Figs. 7-10
     kickcatch sphere pull-in|kick|optimise-pulses|offsets|width-curve|primitives [--json]
     kickcatch bag record|play|info|export|plot   rosbag2 (MCAP) bags
@@ -82,6 +83,13 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return run_until_signal(graph)
 
 
+def cmd_env(args: argparse.Namespace) -> int:
+    from kickcatch_ros.bootstrap import prefix, setup_script
+
+    print(setup_script(prefix()), end="")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from kickcatch_ros.demo import run_demo
 
@@ -126,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--keep-domain", action="store_true",
                         help="use ROS_DOMAIN_ID from the environment instead of a fresh one")
     launch.set_defaults(func=cmd_launch)
+
+    env = sub.add_parser("env", help="print the shell lines ROS tools need for this venv "
+                         "(eval \"$(kickcatch env)\", or source .venv/setup.bash)")
+    env.set_defaults(func=cmd_env)
 
     demo = sub.add_parser("demo", help="the main job: plant and commander as separate processes")
     demo.add_argument("--open-loop", action="store_true",
