@@ -6,7 +6,10 @@ controller core in one Python process) against lock-step across processes (plant
 magnetic_controller and tour over Fast DDS). Planning is excluded from both. The real-time
 loop (2 kHz, wall clock) is measured by bench/bench_realtime.py.
 
-    .venv/bin/python bench/bench_graph.py [--json]
+    .venv/bin/python bench/bench_graph.py [--repeats N] [--json]
+
+One tour is only ~0.23 s of plant time, so single runs scatter (lock-step RTF 0.4-0.8 in
+eight runs on this machine); the median of N runs per side is reported with its range.
 """
 from __future__ import annotations
 
@@ -17,6 +20,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 
 from kickcatch_ros.launch import Graph, node_args, start_graph
@@ -58,18 +63,31 @@ def in_process(lib: dict) -> dict:
     return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall}
 
 
-def through_graph(lib_path: Path) -> dict:
+def through_graph(lib_path: Path, repeats: int) -> list[dict]:
+    """``repeats`` tours, one after the other, through one lock-step graph."""
     env = isolated_env()
+    runs = []
     with tempfile.TemporaryDirectory() as out, Graph(env, echo=False) as g:
         start_graph(g, "magnetic", True, overrides=[f"library_file:={lib_path}"])
-        tour = g.start("tour", "tour", node_args("magnetic", "tour.yaml", env, overrides=[
-            "use_sim_time:=true", f"out_dir:={out}"]))
-        g.wait(tour, timeout=1800)
-        doc = json.loads((Path(out) / "tour.json").read_text())
-    rows = doc["transitions"]
-    sim = sum(r["settle_time_s"] + 0.02 for r in rows)   # each move plus the 20 ms dwell
-    wall = sum(r["wall_s"] for r in rows)
-    return {"plant_s": sim, "wall_s": wall, "rtf": sim / wall, "success": doc["success"]}
+        for k in range(repeats):
+            tour = g.start("tour", "tour", node_args("magnetic", "tour.yaml", env, overrides=[
+                "use_sim_time:=true", f"out_dir:={out}/{k}"]))
+            g.wait(tour, timeout=1800)
+            doc = json.loads((Path(out) / str(k) / "tour.json").read_text())
+            rows = doc["transitions"]
+            sim = sum(r["settle_time_s"] + 0.02 for r in rows)   # each move plus the 20 ms dwell
+            wall = sum(r["wall_s"] for r in rows)
+            runs.append({"plant_s": sim, "wall_s": wall, "rtf": sim / wall,
+                         "success": doc["success"]})
+    return runs
+
+
+def summary(runs: list[dict]) -> dict:
+    rtf = sorted(r["rtf"] for r in runs)
+    return {"plant_s": float(np.median([r["plant_s"] for r in runs])),
+            "wall_s": float(np.median([r["wall_s"] for r in runs])),
+            "rtf": float(np.median(rtf)), "rtf_min": rtf[0], "rtf_max": rtf[-1],
+            "runs": len(runs), "success": all(r.get("success", True) for r in runs)}
 
 
 def _same(a, b) -> bool:
@@ -80,14 +98,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--library", default="out/bench/library_setup1.npz")
+    ap.add_argument("--repeats", type=int, default=7, help="tours per side (median reported)")
     args = ap.parse_args()
     lib_path = Path(args.library).resolve()
     lib_path.parent.mkdir(parents=True, exist_ok=True)
     lib = library(lib_path)
-    rtf = {"in_process": in_process(lib), "lockstep_graph": through_graph(lib_path)}
-    print("tour (4 transitions, plans from the library)   plant s   wall s      RTF")
+    rtf = {"in_process": summary([in_process(lib) for _ in range(args.repeats)]),
+           "lockstep_graph": summary(through_graph(lib_path, args.repeats))}
+    print(f"tour (4 transitions, plans from the library), median of {args.repeats} runs")
+    print("                               plant s   wall s   RTF median (min-max)  all succeeded")
     for k, r in rtf.items():
-        print(f"  {k:<44}{r['plant_s']:8.3f} {r['wall_s']:8.2f} {r['rtf']:8.3f}")
+        print(f"  {k:<28}{r['plant_s']:8.3f} {r['wall_s']:8.3f} {r['rtf']:8.3f} "
+              f"({r['rtf_min']:.3f}-{r['rtf_max']:.3f})  {r['success']}")
     print(f"  in-process / lock-step graph: {rtf['in_process']['rtf'] / rtf['lockstep_graph']['rtf']:.1f}x")
     if args.json:
         print(json.dumps({"rtf": rtf}))

@@ -145,6 +145,10 @@ GRAPHS = {
                ("sphere_controller", "sphere_controller", "sphere_controller.yaml")],
 }
 BACKGROUND = {"trajectory_planner"}   # nodes started at a lower priority in real time
+# nodes whose answers do not depend on time (the planner is a pure service on a steady
+# timer): in lock-step they do not follow /clock, which would wake them once per sample
+# (2000/s) on the two cores the loop needs (bench_graph: lock-step tour RTF 0.43 -> 0.63)
+WALL_CLOCK_NODES = {"trajectory_planner"}
 # real-time defaults of a graph's plant (a -p override wins): the full sphere model costs
 # ~0.4 s of CPU per kick, far more than its 1 ms sample, so real time uses the eq. (52) table
 REALTIME_PLANT = {"sphere": ("sphere.fidelity:=discrete",)}
@@ -185,8 +189,9 @@ def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrid
         if not lockstep and node_name == "plant_simulator":
             pinned += REALTIME_PLANT.get(name, ())
         ov = [*(fixed[0] if fixed else ()), *pinned, *overrides]
+        sim_time = lockstep and node_name not in WALL_CLOCK_NODES
         ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
-                  else f"use_sim_time:={'true' if lockstep else 'false'}")
+                  else f"use_sim_time:={'true' if sim_time else 'false'}")
         # IPOPT is no real-time work: in real time it yields the cores to plant and controller
         background = ["nice", "-n", "10"] if not lockstep and node_name in BACKGROUND else None
         graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov),
