@@ -169,6 +169,29 @@ def test_use_sim_time_is_read_only_on_the_plant(rig):
     assert wait_until(lambda: len(probe.truth) > n + 500, 10.0)     # still publishing
 
 
+@pytest.mark.parametrize("name, value", [
+    ("sample_rate_hz", ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=20.0)),
+    ("magnetic.solenoid.max_voltage_v",
+     ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1e6)),
+    ("setup", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="setup2"))])
+def test_the_plants_parameters_are_read_only_over_the_parameter_service(rig, name, value):
+    """A client on the network cannot change the rig's rate, limits or setup at run time."""
+    g, probe = rig
+    assert probe.params.wait_for_service(timeout_sec=30.0)
+    res = probe.call(probe.params, SetParameters.Request(
+        parameters=[ParameterMsg(name=name, value=value)]))
+    assert not res.results[0].successful, name
+    assert "read-only" in res.results[0].reason.lower() or "read only" in res.results[0].reason.lower(), \
+        res.results[0].reason
+    t0 = plant_now(probe)
+    n = len(probe.truth)
+    assert wait_until(lambda: len(probe.truth) > n + 1000, 10.0)
+    dt = [b.header.stamp.nanosec - a.header.stamp.nanosec
+          for a, b in zip(probe.truth[-1000:], probe.truth[-999:])]
+    assert max(set(dt), key=dt.count) == 500_000          # still 2 kHz
+    assert plant_now(probe) > t0 and alive(g)
+
+
 @pytest.mark.parametrize("n_sigma", [4294967295, 1000, 33])
 def test_plan_requests_beyond_the_bounds_are_refused_at_once(rig, n_sigma):
     g, probe = rig

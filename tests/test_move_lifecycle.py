@@ -250,11 +250,33 @@ def test_a_killed_and_restarted_plant_is_followed_and_the_next_move_succeeds(gra
         node(g, "controller").lines[-10:]
     n = int(op.loop_values().get("steps", 0))
     assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > n + 400, 60.0)
+    op.feedback.clear()
     handle = op.send(1)
     assert handle.accepted
     res = result_of(op, handle, 120.0)
     assert res.status == GoalStatus.STATUS_SUCCEEDED, res.result.message
     assert abs(res.result.final_position - stable[1]) < 20e-6
+    check_feedback([f.feedback for f in op.feedback if f.goal_id == handle.goal_id],
+                   res.result, stable)
+
+
+def check_feedback(fb, result, stable):
+    """MoveTo feedback of one successful move 0 -> 1: every feedback_period_s (5 ms) of plant
+    time, in order, through tracking to settling; measured position and reference on the
+    planned path, ending at the goal."""
+    assert len(fb) >= 0.8 * result.settle_time / 0.005, (len(fb), result.settle_time)
+    t = [f.time for f in fb]
+    assert all(b > a for a, b in zip(t, t[1:])) and t[-1] <= result.settle_time + 1e-9
+    gaps = sorted({round(b - a, 6) for a, b in zip(t, t[1:])})
+    assert all(abs(b - a - 0.005) < 1e-6 for a, b in zip(t, t[1:])), gaps   # one per 5 ms
+    modes = [f.mode for f in fb]
+    assert "track" in modes and modes[-1] in ("settle", "rest")
+    assert modes.index("track") < len(modes) - 1 - modes[::-1].index("track") or modes.count("track") == 1
+    lo, hi = min(stable[0], stable[1]) - 0.5e-3, max(stable[0], stable[1]) + 0.5e-3
+    assert all(lo <= f.position <= hi and lo <= f.reference <= hi for f in fb)
+    track = [f for f in fb if f.mode == "track"]
+    assert max(abs(f.position - f.reference) for f in track) < 100e-6   # measured on the plan
+    assert abs(fb[-1].reference - stable[1]) < 1e-9 and abs(fb[-1].position - stable[1]) < 20e-6
 
 
 @pytest.mark.parametrize("goal_index, kick", [(1, -5.0), (1, math.inf), (1, 101.0),

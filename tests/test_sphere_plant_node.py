@@ -81,3 +81,35 @@ def test_bad_beam_commands_are_rejected(ros_context):
     assert plant.plant.stats.rejected >= 2
     plant.on_pulses(PulseProgram(amplitude=[math.nan] * 4, delay=[0.0] * 4, width=[1e-3] * 4))
     assert plant.plant.stats.programs_rejected == 1
+
+
+def test_reset_service_brings_a_kicked_mirror_back_to_zero_rotation(ros_context):
+    """sphere/reset (std_srvs/Trigger) over rclpy: after a kick turned the mirror, the
+    reset puts it at rest at zero rotation, and the samples go on from there."""
+    from std_srvs.srv import Trigger
+    plant = SpherePlantSimulator(context=ros_context, parameter_overrides=[
+        Parameter("sphere.fidelity", value="discrete"),
+        Parameter("lockstep.handshake_timeout_s", value=10.0)])
+    ans = Answerer(ros_context, kick_at_ns=2_000_000)
+    client = ans.node.create_client(Trigger, TOPICS["reset"])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(ans.node)
+    plant.run_lockstep(ex, max_samples=150)
+    for _ in range(200):
+        ex.spin_once(timeout_sec=0.001)
+    tilt = math.degrees(math.acos(ans.truth[-1].normal.z))
+    assert tilt > 0.05
+    assert client.wait_for_service(timeout_sec=10.0)
+    fut = client.call_async(Trigger.Request())
+    ex.spin_until_future_complete(fut, timeout_sec=10.0)
+    assert fut.done() and fut.result().success, fut.result()
+    n0 = len(ans.truth)
+    plant.run_lockstep(ex, max_samples=20)
+    for _ in range(200):
+        ex.spin_once(timeout_sec=0.001)
+    after = ans.truth[n0:]
+    assert len(after) >= 10
+    z = [s.normal.z for s in after]
+    assert min(z) > 1.0 - 1e-12, min(z)               # zero rotation, and it stays there
+    assert all(max(s.beam_voltage) == 0.0 for s in after)

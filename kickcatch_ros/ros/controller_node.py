@@ -568,7 +568,9 @@ class MagneticControllerNode(Node):
         m = self.move
         m.i2 += float(currents @ currents) * self.dt
         m.i_max = max(m.i_max, float(np.max(np.abs(currents))))
-        if t - m.last_feedback >= self.p["feedback_period_s"] and m.handle is not None:
+        # half a sample of slack: t is ns * 1e-9, so 5 ms of stamps can differ as 4.999999 ms
+        if t - m.last_feedback >= self.p["feedback_period_s"] - 0.5 * self.dt \
+                and m.handle is not None:
             m.last_feedback = t
             m.handle.publish_feedback(MoveTo.Feedback(
                 mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
