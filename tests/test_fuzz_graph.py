@@ -566,3 +566,92 @@ def test_fuzzing_the_sphere_graph_crashes_nothing_publishes_no_nan_and_counts_ev
         spin.stop()
         fz.node.destroy_node()
         ctx.shutdown()
+
+
+# ------------------------------------------------------------ the clients' sensor inputs
+N_CLIENT = 3000
+
+
+def test_fuzzing_open_loop_kicks_sensor_inputs_neither_ends_nor_corrupts_its_run(tmp_path):
+    """open_loop_kick (a lock-step client) between the plant's real samples gets 3000
+    generated sensor messages: NaN, ±inf, huge and subnormal positions, currents of any
+    length, stamps from zero to far ahead. It answers every real sample with a finite 0 V
+    command, ignores and counts the rest (a spoofed far-future stamp used to end its run),
+    and ends after the real samples' duration with a finite summary, exit 0."""
+    env = dict(os.environ)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("client_fuzzer", context=ctx)
+    d = Draw(SEED + 1)
+    pos_pub = node.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
+    cur_pub = node.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
+    cmds = []
+    node.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], cmds.append, DEEP)
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(node)
+    spin = Spinner(ex)
+    summary = tmp_path / "summary.json"
+    dt_ns, n_real = 500_000, 200                       # 0.1 s of plant time at 2 kHz
+    try:
+        with Graph(env, echo=False) as g:
+            olk = g.start("open_loop_kick", "open_loop_kick", [
+                "--ros-args", "-p", "duration_s:=0.0995", "-p", f"summary_file:={summary}"])
+            assert wait_until(lambda: pos_pub.get_subscription_count() > 0
+                              and node.count_publishers(TOPICS["coil_cmd"]) > 0, 60.0)
+            time.sleep(1.0)
+            implausible = 0
+            for k in range(n_real):
+                real = ProofMassPosition(position=2.5e-3)
+                real.header.stamp = to_msg_time(k * dt_ns)
+                cur = CoilCurrents(current=[0.0, 0.0])
+                cur.header.stamp = real.header.stamp
+                for _ in range(N_CLIENT // n_real):      # hostile messages between samples
+                    p = stamped(ProofMassPosition(position=d.real(2.5e-3)), d)
+                    p.header.stamp = to_msg_time(d.pick((0, (k - 3) * dt_ns if k > 3 else 0,
+                                                         k * dt_ns + 10**9 + 1, 2**62 % (2**31 * 10**9))))
+                    implausible += 1
+                    pos_pub.publish(p)
+                    cur_pub.publish(stamped(CoilCurrents(current=d.array()), d))
+                pos_pub.publish(real)
+                cur_pub.publish(cur)
+                # lock-step: the next real sample once this one is answered
+                assert wait_until(lambda: any(c.header.stamp == real.header.stamp for c in cmds),
+                                  10.0), (k, olk.lines[-5:])
+            assert olk.proc.wait(60) == 0, olk.lines[-10:]
+        out = json.loads(summary.read_text())
+        assert out["samples"] == n_real and out["t_end_s"] == pytest.approx((n_real - 1) * dt_ns * 1e-9)
+        measured = {k: v for k, v in out.items() if k != "final_truth_m"}   # no truth here: NaN
+        assert all(math.isfinite(v) for v in measured.values() if isinstance(v, float)), out
+        assert out["final_position_m"] == pytest.approx(2.5e-3)
+        assert out["ignored_messages"] >= implausible * 0.9     # the rest: a repeated stamp, answered
+        assert all(len(c.voltage) == 2 and c.voltage.tolist() == [0.0, 0.0] for c in cmds)
+    finally:
+        spin.stop()
+        ctx.shutdown()
+
+
+def test_the_tours_record_keeps_only_plausible_sensor_messages():
+    """The tour client's sensor callbacks (called in-process: over DDS its MoveTo would need
+    the whole graph) drop non-finite positions and currents of another length or
+    non-finite, so its dwell check and plots never meet a ragged or NaN record."""
+    from kickcatch_ros.ros.tour_node import Tour
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        tour = Tour(context=ctx)
+        d = Draw(SEED + 2)
+        bad = 0
+        for k in range(2000):
+            pos = ProofMassPosition(position=d.real(2.5e-3) if k % 2 else 2.5e-3)
+            cur = CoilCurrents(current=d.array() if k % 2 else [1e-3, -1e-3])
+            pos.header.stamp = cur.header.stamp = to_msg_time(k * 500_000)
+            tour.on_pos(pos)
+            tour.on_cur(cur)
+            bad += (not math.isfinite(pos.position)) + bad_coil(list(cur.current))
+        assert bad > 500 and tour.ignored == bad
+        assert all(math.isfinite(z) for z in tour.z)
+        assert all(len(i) == 2 and all(map(math.isfinite, i)) for i in tour.i)
+        assert math.isfinite(tour.dwell(None, 0.1, 0.5))  # all samples in: no spin needed
+        tour.destroy_node()
+    finally:
+        ctx.shutdown()

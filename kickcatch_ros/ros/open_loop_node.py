@@ -29,6 +29,8 @@ from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
+MAX_STEP_S = 1.0   # s, the largest stamp step taken as the plant's next sample
+
 SPECS = (
     ParamSpec("coils", "int", "number of solenoids to command", 1, 16, default=2),
     # 25 V: the model lands the mass in the 5.07 mm well for any U_p in 20-100 V (README),
@@ -65,11 +67,18 @@ class OpenLoopKick(Node):
         self.done = False
         self._dt_ns: int | None = None
         self._last_ns: int | None = None
+        self.ignored = 0                  # sensor messages that were not plausible samples
 
     def on_position(self, msg: ProofMassPosition) -> None:
         ns = from_msg_time(msg.header.stamp)
         if self._last_ns is not None and ns == self._last_ns:
             self._answer(msg)  # the plant offered the same sample again
+            return
+        if not self._plausible(ns, msg.position):
+            self.ignored += 1
+            self.get_logger().warn(f"position sample ignored (stamp {ns} ns, value "
+                                   f"{msg.position!r}): not the plant's next sample",
+                                   throttle_duration_sec=1.0)
             return
         if self._last_ns is not None and self._dt_ns is None:
             self._dt_ns = ns - self._last_ns
@@ -83,6 +92,13 @@ class OpenLoopKick(Node):
         self._answer(msg)
         if t >= self.p["duration_s"]:
             self.done = True
+
+    def _plausible(self, ns: int, z: float) -> bool:
+        """A finite position whose stamp goes forward by at most MAX_STEP_S (a spoofed or
+        corrupt sample must neither end the run nor enter the summary)."""
+        if not math.isfinite(z) or ns < 0:
+            return False
+        return self._last_ns is None or 0 < ns - self._last_ns <= MAX_STEP_S * 1e9
 
     def _answer(self, msg: ProofMassPosition) -> None:
         cmd = CoilVoltageCommand(voltage=[0.0] * self.p["coils"])
@@ -100,8 +116,11 @@ class OpenLoopKick(Node):
         self.get_logger().info(f"kick {self.p['kick_voltage_v']:.1f} V at t = {start_ns * 1e-9:.4f} s")
 
     def on_currents(self, msg: CoilCurrents) -> None:
-        if len(msg.current):
-            self.i_max = max(self.i_max, float(np.max(np.abs(msg.current))))
+        i = np.asarray(msg.current, dtype=float)
+        if i.shape != (self.p["coils"],) or not np.all(np.isfinite(i)):
+            self.ignored += 1
+            return
+        self.i_max = max(self.i_max, float(np.max(np.abs(i))))
 
     def on_truth(self, msg: MagneticState) -> None:
         self.truth_z[from_msg_time(msg.header.stamp)] = msg.position
@@ -120,7 +139,8 @@ class OpenLoopKick(Node):
                 "final_position_m": z_final, "final_truth_m": truth_final,
                 "settle_time_s": settle, "max_abs_current_a": self.i_max,
                 "loop_wall_s": self.wall[-1] - self.wall[0],
-                "loop_real_time_factor": (t[-1] - t[0]) / max(self.wall[-1] - self.wall[0], 1e-9)}
+                "loop_real_time_factor": (t[-1] - t[0]) / max(self.wall[-1] - self.wall[0], 1e-9),
+                "ignored_messages": self.ignored}
 
 
 def _run(node: OpenLoopKick) -> int:

@@ -53,16 +53,26 @@ class Tour(Node):
         self.p = declare(self, SPECS, {})
         self.client = ActionClient(self, MoveTo, TOPICS["move_to"])
         self.t, self.z, self.ti, self.i = [], [], [], []
+        self.n_coils, self.ignored = None, 0
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_pos, DEEP)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_cur, DEEP)
 
     def on_pos(self, msg):
+        if not math.isfinite(msg.position):
+            self.ignored += 1          # a corrupt or spoofed sample stays out of the record
+            return
         self.t.append(from_msg_time(msg.header.stamp) * 1e-9)
         self.z.append(msg.position)
 
     def on_cur(self, msg):
+        i = list(msg.current)
+        if self.n_coils is None and 1 <= len(i) <= 16:
+            self.n_coils = len(i)          # the plant's coil count, from its first message
+        if len(i) != self.n_coils or not all(math.isfinite(x) for x in i):
+            self.ignored += 1
+            return
         self.ti.append(from_msg_time(msg.header.stamp) * 1e-9)
-        self.i.append(list(msg.current))
+        self.i.append(i)
 
     def move(self, ex, goal_index: int, kick: float):
         """Run one MoveTo goal to the end; returns its result (or None on rejection)."""
