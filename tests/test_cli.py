@@ -2,6 +2,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -49,3 +50,34 @@ def test_demo_runs_the_plant_open_loop_across_processes(tmp_path):
     assert doc["nearest_equilibrium_m"] > 3e-3                 # the upper (5 mm) well
     assert doc["max_abs_current_a"] < 1e-3                      # coils off: noise only
     assert (tmp_path / "summary.json").is_file()
+
+
+@pytest.mark.ros
+def test_the_main_job_runs_the_tour_and_the_sphere_through_processes(tmp_path):
+    """`make demo` as the README gives it (`kickcatch demo`): the magnetic graph in lock-step,
+    plans from the planner service (the kick voltage optimised, sensor noise on), the tour
+    rest -> 0 -> 1 -> 0 -> rest over the MoveTo action, a bag of the run; then the sphere
+    setpoint through its graph. Checks the table the README shows."""
+    from kickcatch_ros.bag import Bag
+
+    proc = run("demo", "--out", str(tmp_path), "--json", "--quiet", timeout=1200)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    rows = doc["transitions"]
+    assert doc["success"] and [r["transition"] for r in rows] == [
+        "rest -> 0", "0 -> 1", "1 -> 0", "0 -> rest"]
+    for r in rows:
+        assert r["success"] and abs(r["final_error_m"]) <= 20e-6, r
+        assert r["rest_current_max_a"] < 1e-4, r        # coils off: sensor noise only
+        assert 0.0 < r["t_final_s"] < 0.1 and 0.0 < r["max_current_a"] < 0.1, r
+    assert 0.0 < rows[0]["kick_voltage_v"] <= 100.0       # the planner chose a kick
+    assert all(r["kick_voltage_v"] == 0.0 for r in rows[1:])
+    assert "rest -> 0" in proc.stdout and "kick-and-catch tour" in proc.stdout
+    for plot in doc["plots"]:
+        assert Path(plot).is_file()
+    bag = Bag(Path(doc["bag"]))
+    counts = {name: t.message_count for name, t in bag.topics().items()}
+    assert counts.get("/magnetic/position", 0) > 1000 and counts.get("/magnetic/cmd/coil_voltage", 0) > 1000
+    sphere = doc["sphere"]
+    assert sphere["success"] and sphere["kicks"] and not sphere["rejected"]
+    assert sphere["kicks"][-1]["phi_after_deg"] <= 0.05
