@@ -47,6 +47,20 @@ def spin_for(ex, seconds):
         ex.spin_once(timeout_sec=0.005)
 
 
+def spin_until(ex, cond, timeout=10.0):
+    """Spin until ``cond()`` (events, not a wall window: a loaded machine only takes longer)."""
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+def send(ex, fake, ns, **kw):
+    """One sample; returns once the controller's command stamped ``ns`` arrived."""
+    fake.sample(ns, **kw)
+    assert spin_until(ex, lambda: any(from_msg_time(c.header.stamp) == ns for c in fake.cmds)), ns
+
+
 def make_rig(ctx, sim_time):
     node = MagneticControllerNode(context=ctx, parameter_overrides=[
         Parameter("use_sim_time", value=sim_time)])
@@ -54,7 +68,9 @@ def make_rig(ctx, sim_time):
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(fake.node)
-    spin_for(ex, 0.3)  # discovery
+    assert spin_until(ex, lambda: fake.pos.get_subscription_count() > 0       # discovery
+                      and fake.cur.get_subscription_count() > 0
+                      and fake.node.count_publishers(TOPICS["coil_cmd"]) > 0)
     return node, fake, ex
 
 
@@ -73,9 +89,7 @@ def rt_rig(ros_context):
 def test_one_command_per_sample_stamped_like_the_measurement(rig):
     node, fake, ex = rig
     for k in range(20):
-        fake.sample(k * 500_000)
-        spin_for(ex, 0.01)
-    spin_for(ex, 0.1)
+        send(ex, fake, k * 500_000)
     # (after the last sample the stale-data watchdog adds a 0 V command stamped with ROS time)
     stamps = [from_msg_time(c.header.stamp) for c in fake.cmds]
     assert sorted(s for s in set(stamps) if s < 10**15) == [k * 500_000 for k in range(20)]
@@ -86,11 +100,9 @@ def test_one_command_per_sample_stamped_like_the_measurement(rig):
 def test_mismatched_halves_are_not_controlled(rig):
     node, fake, ex = rig
     fake.sample(1_000_000, cur_stamp=1_500_000)     # halves of different samples
-    spin_for(ex, 0.1)
-    assert node.steps == 0
-    fake.sample(2_000_000)
-    spin_for(ex, 0.1)
-    assert node.steps == 1
+    send(ex, fake, 2_000_000)                        # delivered after them, in order
+    assert node.steps == 1 and node.loop.unpaired >= 1
+    assert {from_msg_time(c.header.stamp) for c in fake.cmds} == {2_000_000}
 
 
 def loop_values(fake):
@@ -107,12 +119,10 @@ def test_lost_samples_are_counted_and_predicted_over(rig):
     orig = node.ctrl.missed
     node.ctrl.missed = lambda t: (missed.append(t), orig(t))
     for k in (0, 1, 2, 5, 6, 9):                    # samples 3, 4, 7, 8 lost
-        fake.sample(k * 500_000)
-        spin_for(ex, 0.01)
+        send(ex, fake, k * 500_000)
     assert node.steps == 6 and node.loop.dropped == 4
     assert missed == pytest.approx([1.5e-3, 2.0e-3, 3.5e-3, 4.0e-3])
-    spin_for(ex, 0.6)
-    assert loop_values(fake)["dropped"] == "4"
+    assert spin_until(ex, lambda: loop_values(fake).get("dropped") == "4")
 
 
 def test_stamps_going_back_restart_the_controller_instead_of_ignoring_the_plant(rig):
@@ -120,51 +130,45 @@ def test_stamps_going_back_restart_the_controller_instead_of_ignoring_the_plant(
     the new samples (it used to ignore them as old and report stale data forever)."""
     node, fake, ex = rig
     for k in range(10, 20):
-        fake.sample(k * 500_000)
-        spin_for(ex, 0.005)
+        send(ex, fake, k * 500_000)
     core = node.ctrl
     for k in range(5):                               # the new plant: t = 0 again
-        fake.sample(k * 500_000)
-        spin_for(ex, 0.01)
+        send(ex, fake, k * 500_000)                  # answered, not ignored as old
     assert node.ctrl is not core and node.loop.resyncs == 1
     assert node.steps == 15
-    answered = {from_msg_time(c.header.stamp) for c in fake.cmds}
-    assert {k * 500_000 for k in range(5)} <= answered
 
 
 def test_stamps_off_the_sample_grid_are_refused_with_an_error(rig):
     """A plant at another rate (1.5 sample periods apart): the design would be wrong, so no
     control, 0 V and an error, never a silent mismatch."""
     node, fake, ex = rig
-    fake.sample(0)
-    spin_for(ex, 0.02)
+    send(ex, fake, 0)
     for k in range(1, 6):
-        fake.sample(k * 750_000)
-        spin_for(ex, 0.01)
+        send(ex, fake, k * 750_000)                  # answered with 0 V, not controlled
     assert node.steps == 1 and node.loop.off_grid == 5
     assert all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
 
 
 def test_nonfinite_measurement_gives_zero_volts(rig):
     node, fake, ex = rig
-    fake.sample(500_000, z=math.nan)
-    fake.sample(1_000_000, i=(math.inf, 0.0))
-    spin_for(ex, 0.2)
-    assert fake.cmds and all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
+    send(ex, fake, 500_000, z=math.nan)
+    send(ex, fake, 1_000_000, i=(math.inf, 0.0))
+    assert all(list(c.voltage) == [0.0, 0.0] for c in fake.cmds)
+    assert node.loop.invalid == 2
 
 
 def test_stale_sensor_data_zero_the_coils_and_report_error(rt_rig):
     node, fake, ex = rt_rig
     for _ in range(10):
-        fake.sample(time.time_ns() // 500_000 * 500_000)
-        spin_for(ex, 0.005)
+        send(ex, fake, time.time_ns() // 500_000 * 500_000)
     n = len(fake.cmds)
-    spin_for(ex, 0.8)                               # > stale_timeout_s, then the 2 Hz report
-    assert node._stale
-    assert list(fake.cmds[-1].voltage) == [0.0, 0.0] and len(fake.cmds) > n
-    errors = [s for a in fake.diag for s in a.status
-              if s.name == "magnetic_controller: loop" and s.level == b"\x02"]
-    assert errors and "stale" in errors[-1].message
+
+    def errors():
+        return [s for a in fake.diag for s in a.status
+                if s.name == "magnetic_controller: loop" and s.level == b"\x02"]
+    assert spin_until(ex, lambda: node._stale and len(fake.cmds) > n and errors())
+    assert list(fake.cmds[-1].voltage) == [0.0, 0.0]
+    assert "stale" in errors()[-1].message
 
 
 def test_real_time_samples_stamped_far_from_now_are_not_controlled(rt_rig):
@@ -172,15 +176,12 @@ def test_real_time_samples_stamped_far_from_now_are_not_controlled(rt_rig):
     another clock, a replayed or forged stamp) is counted and not controlled."""
     node, fake, ex = rt_rig
     now = time.time_ns() // 500_000 * 500_000
-    for stamp in (now - 1_000_000_000, now + 3600 * 1_000_000_000, 500_000):
+    for k, stamp in enumerate((now - 1_000_000_000, now + 3600 * 1_000_000_000, 500_000)):
         fake.sample(stamp)
-        spin_for(ex, 0.02)
-    assert node.steps == 0 and node.loop.not_current == 3
+        assert spin_until(ex, lambda: node.loop.not_current == k + 1)
+    assert node.steps == 0
     fake.sample(time.time_ns() // 500_000 * 500_000)
-    end = time.monotonic() + 10.0
-    while node.steps == 0 and time.monotonic() < end:
-        ex.spin_once(timeout_sec=0.01)
-    assert node.steps == 1
+    assert spin_until(ex, lambda: node.steps == 1)
 
 
 def test_goal_away_from_a_resting_position_is_refused(rig):
@@ -190,13 +191,6 @@ def test_goal_away_from_a_resting_position_is_refused(rig):
     assert node.resting_label(2.5086e-3) == pytest.approx(node.stable[0])
     assert node.resting_label(0.0) == "rest"
     assert node.resting_label(3.8e-3) is None
-
-
-def spin_until(ex, cond, timeout):
-    end = time.monotonic() + timeout
-    while not cond() and time.monotonic() < end:
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 def test_bad_library_file_is_a_clear_error(ros_context, tmp_path):
