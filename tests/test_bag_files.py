@@ -48,7 +48,7 @@ def test_schemas_are_complete_definitions_with_the_installed_hashes():
     reg = TypeRegistry()
     text = reg.definition(CUR)
     assert text.startswith("# Solenoid current measurement")
-    assert "\nMSG: std_msgs/msg/Header\n" in text and "\nMSG: builtin_interfaces/msg/Time\n" in text
+    assert "\nMSG: std_msgs/Header\n" in text and "\nMSG: builtin_interfaces/Time\n" in text
     assert "=" * 80 in text
     for t in (POS, CUR, "rosgraph_msgs/msg/Clock", "diagnostic_msgs/msg/DiagnosticArray",
               "rcl_interfaces/msg/Log", "kickcatch_interfaces/msg/MagneticState"):

@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from kickcatch_ros.bag import qos as bagqos
+from kickcatch_ros.bag import yamlout
 
 VERSION = 9
 FILE_NAME = "metadata.yaml"
@@ -85,14 +86,15 @@ def build(files: list[FileInfo], topics: list[TopicInfo],
         "compression_mode": "",
         "relative_file_paths": [f.path for f in files],
         "files": [f.to_yaml() for f in files],
-        "custom_data": {str(k): str(v) for k, v in (custom_data or {}).items()},
+        "custom_data": {str(k): str(v) for k, v in custom_data.items()} if custom_data else None,
         "ros_distro": ros_distro(),
     }
     return {"rosbag2_bagfile_information": info}
 
 
 def dump(doc: dict) -> str:
-    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+    """YAML text of a metadata document, as rosbag2 (yaml-cpp) lays it out."""
+    return yamlout.dump(doc)
 
 
 def write(bag_dir: Path, doc: dict) -> Path:

@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from kickcatch_ros.bag import yamlout
+
 INFINITE_NS = 2**63 - 1
 HISTORY = ("system_default", "keep_last", "keep_all", "unknown")
 RELIABILITY = ("system_default", "reliable", "best_effort", "unknown", "best_available")
@@ -112,10 +114,13 @@ def normalized(p: dict) -> dict:
 
 
 def to_yaml(profiles: list[dict]) -> str:
-    """Profiles -> the YAML string of an MCAP channel's ``offered_qos_profiles``."""
-    if not profiles:
-        return ""
-    return yaml.safe_dump([normalized(p) for p in profiles], sort_keys=False).strip()
+    """Profiles -> the YAML string of an MCAP channel's ``offered_qos_profiles``.
+
+    As rosbag2's ``serialize_rclcpp_qos_vector`` (rosbag2_storage/src/
+    rosbag2_storage/qos.cpp) writes it: yaml-cpp's dump of the v9 sequence,
+    ``[]`` when there is no offer.
+    """
+    return yamlout.dump([normalized(p) for p in profiles])
 
 
 def from_yaml(value: str | list | None) -> list[dict]:

@@ -6,13 +6,15 @@ Layout, as rosbag2 lays it out::
     <bag>/<bag>_0.mcap           split 0, 1, ... (profile 'ros2')
 
 Each split is a complete MCAP file once closed: schemas (``ros2msg``, the
-complete definition), channels (``offered_qos_profiles`` YAML and
+complete definition exactly as rosbag2 Jazzy's recorder writes it, see
+:mod:`~kickcatch_ros.bag.schemas`), channels (``offered_qos_profiles`` YAML and
 ``topic_type_hash`` in the channel metadata, as rosbag2's MCAP plugin
-writes them), chunked messages (zstd or lz4) with message indexes, a
-``rosbag2`` metadata record, and the summary. Messages carry
-``log_time = publish_time`` = the record time in ns (rosbag2 Jazzy does the
-same). A split ends when it reaches ``max_bytes`` or spans ``max_duration_ns``
-of record time. Until close only whole chunks are on disk (see
+writes them: rosbag2_storage_mcap/src/mcap_storage.cpp ``create_topic``),
+chunked messages (zstd or lz4) with message indexes, a ``rosbag2`` metadata
+record (``serialized_metadata``), and the summary. Messages carry
+``log_time = publish_time`` = the record time in ns and sequence 0 (rosbag2
+Jazzy does the same). A split ends when it reaches ``max_bytes`` or spans
+``max_duration_ns`` of record time. Until close only whole chunks are on disk (see
 :mod:`~kickcatch_ros.bag.mcapfile`); call :meth:`BagWriter.flush` to end the
 current chunk early (the recorder does so periodically).
 """
@@ -144,7 +146,9 @@ class BagWriter:
                 and log_time_ns - sp.start_ns >= self.max_duration_ns):
             sp = self._next_split()
         cid = topic.channel if topic.channel is not None else self._channel(topic)
-        sp.mcap.add_message(cid, log_time_ns, data, log_time_ns, topic.written & 0xFFFFFFFF)
+        # sequence 0, as rosbag2's MCAP plugin writes every message (rosbag2_storage_mcap/
+        # src/mcap_storage.cpp, write_lock_free)
+        sp.mcap.add_message(cid, log_time_ns, data, log_time_ns, 0)
         topic.written += 1
         sp.counts[topic.name] = sp.counts.get(topic.name, 0) + 1
         if sp.start_ns is None:
@@ -174,9 +178,11 @@ class BagWriter:
         info = sp.info()
         doc = bagmeta.build([info], [t.info(sp.counts.get(n, 0)) for n, t in self.topics.items()
                                      if t.channel is not None])
+        # rosbag2 Jazzy's record holds 'serialized_metadata' only (ros_distro is inside it;
+        # the separate 'ROS_DISTRO' key of Iron is read, not written: mcap_storage.cpp
+        # update_metadata / read_metadata)
         sp.mcap.add_metadata("rosbag2", {
-            "serialized_metadata": bagmeta.dump(doc["rosbag2_bagfile_information"]),
-            "ROS_DISTRO": bagmeta.ros_distro()})
+            "serialized_metadata": bagmeta.dump(doc["rosbag2_bagfile_information"])})
         sp.mcap.finish()
         sp.sink.fsync()
         sp.sink.close()
