@@ -46,6 +46,9 @@ MAGNETIC = {
     "plan": "magnetic/plan",                  # service PlanTrajectory (trajectory_planner)
     "move_to": "magnetic/move_to",            # action MoveTo (magnetic_controller)
     "goal": "magnetic/goal",                  # MoveGoal, latched (GOAL_QOS)
+    # ReferenceTrajectory the controller executes, latched (REFERENCE_QOS); stamp = plant
+    # time at which tracking starts (time 0 of the plan), one per move
+    "executed_plan": "magnetic/controller/plan",
 }
 SPHERE = {
     "normal": "sphere/normal",                # geometry_msgs/Vector3Stamped, one per sample

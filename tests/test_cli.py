@@ -1,5 +1,6 @@
 """The kickcatch command line: equilibria and the demo, as a user runs them."""
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -78,6 +79,19 @@ def test_the_main_job_runs_the_tour_and_the_sphere_through_processes(tmp_path):
     bag = Bag(Path(doc["bag"]))
     counts = {name: t.message_count for name, t in bag.topics().items()}
     assert counts.get("/magnetic/position", 0) > 1000 and counts.get("/magnetic/cmd/coil_voltage", 0) > 1000
+    assert counts.get("/magnetic/controller/plan") == 4      # each executed plan, for the plots
+    if shutil.which("node") and shutil.which("npm"):     # (test_bag_foxglove says when not)
+        from kickcatch_ros.bag import metadata as bagmeta
+        from test_bag_foxglove import _npm_install
+        where = _npm_install()
+        info = bagmeta.read(bag.path)
+        files = [str(bag.path / f) for f in info["relative_file_paths"]]
+        res = subprocess.run(["node", str(where / "decode.mjs"), *files], cwd=where,
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr[-3000:]
+        report = json.loads(res.stdout)      # Foxglove's readers decode the whole demo bag
+        assert {t: r["errors"] for t, r in report["topics"].items() if r["failed"]} == {}
+        assert sum(r["decoded"] for r in report["topics"].values()) == info["message_count"]
     sphere = doc["sphere"]
     assert sphere["success"] and sphere["kicks"] and not sphere["rejected"]
     assert sphere["kicks"][-1]["phi_after_deg"] <= 0.05

@@ -28,7 +28,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from kickcatch_interfaces.action import MoveTo
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MoveGoal,
-                                      PiezoKickCommand, ProofMassPosition)
+                                      PiezoKickCommand, ProofMassPosition, ReferenceTrajectory)
 from kickcatch_interfaces.srv import PlanTrajectory
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
@@ -42,11 +42,13 @@ from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
-from kickcatch_ros.ros.convert import from_msg_time, to_msg_time, trajectory_from_msg
+from kickcatch_ros.ros.convert import (from_msg_time, to_msg_time, trajectory_from_msg,
+                                       trajectory_to_msg)
 from kickcatch_ros import contract
 from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros.qos import GOAL as GOAL_QOS
+from kickcatch_ros.ros.qos import REFERENCE as LATCHED_QOS
 from kickcatch_ros.ros.qos import sensor_subscription
 from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
@@ -164,6 +166,8 @@ class MagneticControllerNode(Node):
         self.pub_cmd = self.create_publisher(CoilVoltageCommand, TOPICS["coil_cmd"], QOS)
         self.pub_kick = self.create_publisher(PiezoKickCommand, TOPICS["kick_cmd"], QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, QOS)
+        self.pub_plan = self.create_publisher(ReferenceTrajectory, TOPICS["executed_plan"],
+                                              LATCHED_QOS)
         loop_qos = sensor_subscription(self.sim_time)
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, loop_qos)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, loop_qos)
@@ -349,7 +353,14 @@ class MagneticControllerNode(Node):
                          t_final=traj.T_f, done=Future(), traj=traj,
                          t_track=ns * 1e-9 + (self.ctrl.settings.t_kick if kick else 0.0))
         self.ctrl.start(traj, kick)
+        self._publish_plan(traj, kick, self.move.t_track)
         self.get_logger().info(f"move {start} -> {goal} from the goal topic")
+
+    def _publish_plan(self, traj, kick, t_track: float) -> None:
+        """The plan this move executes, stamped with the plant time tracking starts (s)."""
+        msg = trajectory_to_msg(traj, kick)
+        msg.header.stamp = to_msg_time(round(t_track * 1e9))
+        self.pub_plan.publish(msg)
 
     def _from_library(self, start, goal, kick_voltage: float):
         """(Trajectory, kick volts or None) from the library, or None."""
@@ -467,6 +478,7 @@ class MagneticControllerNode(Node):
                          t_final=traj.T_f, done=Future(), handle=goal_handle, traj=traj,
                          t_track=t_start + (self.ctrl.settings.t_kick if kick else 0.0))
         self.ctrl.start(traj, kick)
+        self._publish_plan(traj, kick, self.move.t_track)
         self.get_logger().info(f"move {start} -> {goal}: T_f = {traj.T_f * 1e3:.1f} ms, "
                                f"kick {kick or 0.0:.1f} V")
         outcome = await self.move.done

@@ -16,14 +16,15 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from kickcatch_interfaces.action import MoveTo
-from kickcatch_interfaces.msg import CoilCurrents, ProofMassPosition
+from kickcatch_interfaces.msg import CoilCurrents, ProofMassPosition, ReferenceTrajectory
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from kickcatch_ros.magnetic.report import tour_table
-from kickcatch_ros.ros.convert import from_msg_time
+from kickcatch_ros.ros.convert import from_msg_time, trajectory_from_msg
+from kickcatch_ros.ros.qos import REFERENCE as LATCHED_QOS
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
@@ -56,6 +57,9 @@ class Tour(Node):
         self.n_coils, self.ignored = None, 0
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_pos, DEEP)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_cur, DEEP)
+        self.plans = []        # (t_track s plant time, Trajectory) of each executed move
+        self.create_subscription(ReferenceTrajectory, TOPICS["executed_plan"], self.on_plan,
+                                 LATCHED_QOS)
 
     def on_pos(self, msg):
         if not math.isfinite(msg.position):
@@ -63,6 +67,12 @@ class Tour(Node):
             return
         self.t.append(from_msg_time(msg.header.stamp) * 1e-9)
         self.z.append(msg.position)
+
+    def on_plan(self, msg):
+        try:
+            self.plans.append((from_msg_time(msg.header.stamp) * 1e-9, trajectory_from_msg(msg)))
+        except ValueError as exc:
+            self.get_logger().warn(f"executed plan ignored: {exc}")
 
     def on_cur(self, msg):
         i = list(msg.current)
@@ -90,7 +100,9 @@ class Tour(Node):
         (s, plant time) for ``seconds``; waits until those samples have arrived."""
         t0 = t_off + self.p["switch_off_delay_s"]
         end = time.monotonic() + 60.0
-        while rclpy.ok() and (not self.ti or self.ti[-1] < t0 + seconds) \
+        # both records: the plot needs the positions too, and they may lag the currents
+        while rclpy.ok() and (not self.ti or self.ti[-1] < t0 + seconds
+                              or not self.t or self.t[-1] < t0 + seconds) \
                 and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.1)
         ti, i = np.asarray(self.ti), np.asarray(self.i).reshape(len(self.ti), -1)
@@ -148,15 +160,23 @@ def plot(node: Tour, rows: list[dict], out: Path) -> list[Path]:
     for col, r in enumerate(done):
         t0, t1 = r["t_begin_s"], r["t_begin_s"] + r["settle_time_s"] + 0.03
         m, mi = (t >= t0) & (t <= t1), (ti >= t0) & (ti <= t1)
-        axes[0, col].plot((t[m] - t0) * 1e3, z[m] * 1e3, lw=0.8)
+        axes[0, col].plot((t[m] - t0) * 1e3, z[m] * 1e3, "C0", lw=0.8, label="measured")
+        plan = next((p for p in node.plans if t0 - 1e-9 <= p[0] <= t1), None)
+        if plan is not None:           # the plan the controller executed, from its topic
+            tp = (plan[0] + plan[1].t - t0) * 1e3
+            axes[0, col].plot(tp, plan[1].z * 1e3, "C1--", lw=0.8, label="plan")
+            axes[1, col].plot(tp, (np.asarray(plan[1].i_pred) ** 2).sum(axis=1) * 1e6, "C1--",
+                              lw=0.8, label="plan")
         axes[0, col].set_title(f"{r['transition']}" + (f", kick {r['kick_voltage_v']:.1f} V"
                                                        if r.get("kick_voltage_v") else ""), fontsize=9)
-        axes[1, col].plot((ti[mi] - t0) * 1e3, (i[mi] ** 2).sum(axis=1) * 1e6, lw=0.8)
+        axes[1, col].plot((ti[mi] - t0) * 1e3, (i[mi] ** 2).sum(axis=1) * 1e6, "C0", lw=0.8,
+                          label="measured")
         axes[1, col].set_xlabel("t since the goal / ms")
         for ax in axes[:, col]:
             ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("z / mm (measured)")
-    axes[1, 0].set_ylabel("Σ i² / mA² (measured)")
+    axes[0, 0].set_ylabel("z / mm")
+    axes[1, 0].set_ylabel("Σ i² / mA²")
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     path = out / "tour.png"
     fig.savefig(path, dpi=120)
