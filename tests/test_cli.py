@@ -80,6 +80,9 @@ def test_the_main_job_runs_the_tour_and_the_sphere_through_processes(tmp_path):
     counts = {name: t.message_count for name, t in bag.topics().items()}
     assert counts.get("/magnetic/position", 0) > 1000 and counts.get("/magnetic/cmd/coil_voltage", 0) > 1000
     assert counts.get("/magnetic/controller/plan") == 4      # each executed plan, for the plots
+    from kickcatch_ros.bag.plot import plot_bag
+    figs = plot_bag(bag, tmp_path / "bag_plots")["magnetic"]    # the plan beside the measured
+    assert figs["status"] == "plotted" and figs["plans"] == 4 and figs["samples"] > 1000
     if shutil.which("node") and shutil.which("npm"):     # (test_bag_foxglove says when not)
         from kickcatch_ros.bag import metadata as bagmeta
         from test_bag_foxglove import _npm_install

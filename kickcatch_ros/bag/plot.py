@@ -3,7 +3,9 @@
 - Magnetic actuator, laid out as Figure 7 of Olbrich et al. 2021: top panel the
   measured proof-mass position z (mm) over time (ms), bottom panel the sum of
   squared coil currents sum_k i_k^2 (mA^2), from ``magnetic/position`` and
-  ``magnetic/currents`` (any namespace). Time is the sample stamp
+  ``magnetic/currents`` (any namespace), dashed beside them each plan the
+  controller executed (``magnetic/controller/plan``: its position and predicted
+  currents from the stamp at which tracking started). Time is the sample stamp
   (``header.stamp``), relative to the first sample.
 - Rotating sphere, laid out as Figures 13-15 of Olbrich et al. 2022: top the
   measured mirror normal's (x_sn, y_sn) path (``sphere/normal``) with the rest
@@ -76,13 +78,37 @@ def plot_magnetic(bag: Bag, out_dir: Path) -> dict:
             t, i2 = _series(bag, cur, lambda m: float(np.sum(np.square(m.current))))
             t0 = t[0] if t0 is None and t.size else (t0 or 0.0)
             ax_i.plot((t - t0) * 1e3, i2 * 1e6, color="k")
+        plans = _plans(bag, _find(topics, "magnetic/controller/plan"))
+        for t_track, traj in plans:
+            tp = (t_track + traj.t - (t0 or 0.0)) * 1e3
+            ax_z.plot(tp, traj.z * 1e3, "--", color="tab:orange")
+            ax_i.plot(tp, np.sum(np.square(traj.i_pred), axis=1) * 1e6, "--", color="tab:orange")
+        if plans:
+            ax_z.plot([], [], "--", color="tab:orange", label="plan")
+            ax_z.plot([], [], color="k", label="measured")
+            ax_z.legend(loc="best")
         ax_z.set_ylabel(r"position $z$ / mm")
         ax_i.set_ylabel(r"$\sum_k i_k^2$ / mA$^2$")
         ax_i.set_xlabel(r"time $t$ / ms")
         fig.align_ylabels()
         files = _save(fig, out_dir, "magnetic_actuator")
-    return {"status": "plotted", "files": files, "samples": int(n),
+    return {"status": "plotted", "files": files, "samples": int(n), "plans": len(plans),
             "topics": [t for t in (pos, cur) if t]}
+
+
+def _plans(bag: Bag, topic: str | None) -> list:
+    """[(t_track s, Trajectory)] of each executed plan in the bag (none without the topic)."""
+    if topic is None:
+        return []
+    from kickcatch_ros.ros.convert import trajectory_from_msg
+    out = []
+    for m in bag.messages([topic]):
+        msg = bag.decode(m)
+        try:
+            out.append((_stamp_s(msg), trajectory_from_msg(msg)))
+        except ValueError:
+            continue            # a malformed plan is left out of the figure, not fatal
+    return out
 
 
 def plot_sphere(bag: Bag, out_dir: Path) -> dict:
