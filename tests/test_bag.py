@@ -17,6 +17,7 @@ import time
 import pytest
 
 import rclpy  # ROS is no option here: a missing rclpy fails the suite
+from mcap.exceptions import McapError  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap.stream_reader import StreamReader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
@@ -132,8 +133,11 @@ def _record_once(tmp, controller, recorders, kill, stop_signal) -> dict:
         cmd = graph.start("controller", exe, ros_args(use_sim_time=True, **cparams))
         target = rng.choice([2, 3, 4])   # kill while the recorder writes split 'target'
         while cmd.proc.poll() is None:
-            if kill and recs[kill].proc.poll() is None and len(
-                    list(out["bags"][kill].glob("*.mcap"))) > target:
+            splits = sorted(out["bags"][kill].glob("*.mcap"), key=_split_index) if kill else []
+            # kill while split 'target' or later is open and holds a few complete chunks (so
+            # the recovery below has something to read), at a random moment after that
+            if kill and recs[kill].proc.poll() is None and len(splits) > target and _size(
+                    splits[-1]) > 3 * recorders[kill].get("chunk_size_bytes", 1 << 20):
                 time.sleep(rng.uniform(0.0, 0.03))
                 os.killpg(recs[kill].proc.pid, signal.SIGKILL)
                 out["killed_at"] = f"split {target}"
@@ -176,8 +180,9 @@ def run_a(tmp_path_factory):
 @pytest.fixture(scope="module")
 def run_b(tmp_path_factory):
     """A second run, same seed: recorder 'b' stopped by SIGTERM, 'killed' by SIGKILL."""
+    # (uncompressed, so that the open split's size counts its chunks for the kill moment)
     killed = {"max_bag_duration_s": 0.04, "chunk_size_bytes": 2048,
-              "chunk_flush_period_s": 0.02}
+              "chunk_flush_period_s": 0.02, "compression": "none"}
     return record_run(tmp_path_factory.mktemp("b"), CONTROLLERS[0], {"b": {}, "killed": killed},
                       kill="killed", stop_signal=signal.SIGTERM)
 
@@ -285,6 +290,18 @@ def test_two_lockstep_runs_with_one_seed_record_identical_plant_messages(run_a, 
                               run_a["retries"], run_b["retries"])
 
 
+def _split_index(path) -> int:
+    """N of '<bag>_N.mcap' (names sort as text: _10 before _2)."""
+    return int(path.stem.rsplit("_", 1)[1])
+
+
+def _size(path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0
+
+
 def test_sigkill_leaves_closed_splits_and_complete_chunks_readable(run_b):
     bag_dir = run_b["bags"]["killed"]
     assert "killed_at" in run_b and not (bag_dir / "metadata.yaml").exists()
@@ -305,9 +322,9 @@ def test_sigkill_leaves_closed_splits_and_complete_chunks_readable(run_b):
     try:
         for rec in StreamReader(str(last.path)).records:
             n_stream += type(rec).__name__ == "Message"
-    except Exception:  # noqa: BLE001 - it stops where the file ends
+    except McapError:                      # it stops where the file ends
         pass
-    assert last.message_count == n_stream
+    assert last.message_count == n_stream > 0, last.describe()
     # everything recovered is what the intact recorder of the same run got
     full = Bag(run_b["bags"]["b"])
     for topic in PLANT_TOPICS:

@@ -131,7 +131,8 @@ def test_truncated_split_is_a_clear_error_and_recover_reads_complete_chunks(tmp_
             n_stream += type(rec).__name__ == "Message"
     assert damaged.message_count == n_stream > 0
     got = [m.data for m in bag.messages(["/magnetic/position"])]
-    assert got == sent["/magnetic/position"][:len(got)] or got[:200] == sent["/magnetic/position"][:200]
+    # the intact first split (200 positions) and, after it, what the damaged one still holds
+    assert got == sent["/magnetic/position"][:len(got)] and 200 < len(got) < 400
     report = rebuild(tmp_path / "t")
     assert report["recovered_files"][0]["to"] == "t_1.recovered.mcap"
     healed = Bag(tmp_path / "t")                           # no --recover needed any more
