@@ -4,6 +4,7 @@
     kickcatch equilibria --setup N [--json]  equilibria of F_pm(z) - m g
     kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
     kickcatch launch magnetic|sphere [--lockstep]   a node graph, a process per node
+    kickcatch view [magnetic|sphere] [--port N] [--host H] [--print-layout]   live in Foxglove
     kickcatch demo                           the main job (see README)
     kickcatch env                            shell lines for ros2cli: eval "$(kickcatch env)"
     kickcatch experiment kick-sweep|kick-mismatch|sigma-sweep [--json]   Figs. 7-10
@@ -83,6 +84,29 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return run_until_signal(graph)
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from kickcatch_ros.rosenv import ensure_ros_env
+
+    if args.print_layout:
+        if args.graph is None:
+            print("kickcatch view: error: --print-layout needs a graph: magnetic or sphere",
+                  file=sys.stderr)
+            return 2
+        from kickcatch_ros.ros.view_node import layout_path
+        print(layout_path(args.graph))
+        return 0
+    stop = threading.Event()  # SIGINT/SIGTERM: stop between two spins, exit 0 (also mid-import)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    ensure_ros_env()  # this process joins ROS_DOMAIN_ID of the environment: no domain claimed
+    from kickcatch_ros.ros.view_node import run
+
+    return run(args.graph, args.host, args.port, stop)
+
+
 def cmd_env(args: argparse.Namespace) -> int:
     from kickcatch_ros.bootstrap import prefix, setup_script
 
@@ -134,6 +158,18 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--keep-domain", action="store_true",
                         help="use ROS_DOMAIN_ID from the environment instead of a fresh one")
     launch.set_defaults(func=cmd_launch)
+
+    view = sub.add_parser("view", help="bridge the running graph's topics to Foxglove "
+                          "(Foxglove WebSocket protocol; joins ROS_DOMAIN_ID)")
+    view.add_argument("graph", nargs="?", choices=["magnetic", "sphere"],
+                      help="the graph whose Foxglove layout to name (every topic is bridged)")
+    view.add_argument("--host", default="127.0.0.1",
+                      help="address to listen on (default: 127.0.0.1, this machine only)")
+    view.add_argument("--port", type=number(0, 65535, integer=True), default=8765,
+                      help="TCP port (default: 8765; 0 = any free port, printed at start)")
+    view.add_argument("--print-layout", action="store_true",
+                      help="print the path of the graph's Foxglove layout (JSON) and exit")
+    view.set_defaults(func=cmd_view)
 
     env = sub.add_parser("env", help="print the shell lines ROS tools need for this venv "
                          "(eval \"$(kickcatch env)\", or source .venv/setup.bash)")

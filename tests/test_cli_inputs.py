@@ -40,6 +40,7 @@ SPHERE_CONTROL_COMMON = [
 
 # (command words, option, out-of-range values); GENERIC values are added to each.
 CASES = [
+    (("view",), "--port", ["-1", "65536", "1.5"]),
     (("demo",), "--kick-voltage", ["-5", "100.001", "-0.001"]),
     *[(("experiment", c), o, v) for c in ("kick-sweep", "kick-mismatch", "sigma-sweep")
       for o, v in MAGNETIC_COMMON],
