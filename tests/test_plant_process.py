@@ -107,6 +107,14 @@ def test_realtime_plant_at_the_defaults_keeps_wall_time_and_obeys_commands(ros_c
                 s.level == b"\x02" and "watchdog" in s.message
                 for s in resp.statuses("plant_simulator: commands")), 10.0)
             assert wait_until(lambda: abs(resp.cur[-1].current[0]) < 1e-4, 5.0)
+
+            def zeroed():
+                return [m for m in resp.truth if max(m.coil_voltage) == 0.0
+                        and from_msg_time(m.header.stamp) > last_sent - 6e6]
+            # the ground truth of those samples may still be on its way: wait for it
+            assert wait_until(lambda: zeroed(), 10.0), (
+                len(resp.truth), from_msg_time(resp.truth[-1].header.stamp) - last_sent
+                if resp.truth else None, timing(resp))
         finally:
             spin.stop()
         assert finite(resp.pos, "position") and finite(resp.cur, "current")
