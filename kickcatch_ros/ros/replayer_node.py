@@ -76,6 +76,7 @@ SPECS = (
 
 FIRST_OFFER_S = 0.5   # s wall between offers of an unanswered first lock-step sample
 ACK_WAIT_S = 10.0     # s wall, at most, for subscribers to acknowledge the last messages
+EVENT_ACK_WAIT_S = 1.0   # s, longest wait for an event message's acknowledgement (lock-step)
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -322,8 +323,7 @@ class Replayer(Node):
             self.timeline.resumed.wait()
             if not rclpy.ok(context=self.context):
                 return
-            for msg in msgs:
-                self._publish(msg)
+            self._publish_group(msgs, per_sample)
             missing = per_sample - {m.topic for m in msgs}
             if missing:
                 # the recorder missed part of this sample (stopped mid-sample, or starved):
@@ -335,6 +335,20 @@ class Replayer(Node):
                 continue
             again = [m for m in msgs if m.topic not in self.latched] if i == 0 else None
             self._handshake(t_k, again)
+
+    def _publish_group(self, msgs: list, per_sample: set) -> None:
+        """One sample's messages: events first (a goal, a reference), acknowledged before the
+        sample itself goes out. They come on other topics, and DDS orders nothing across
+        writers: a controller could otherwise see the sample before the goal due with it
+        and start its move one sample late (found as a bit-for-bit replay mismatch)."""
+        events = [m for m in msgs if m.topic not in per_sample]
+        for msg in events:
+            self._publish(msg)
+        for topic in {m.topic for m in events}:
+            self.pubs[topic].wait_for_all_acked(Duration(seconds=EVENT_ACK_WAIT_S))
+        for msg in msgs:
+            if msg.topic in per_sample:
+                self._publish(msg)
 
     def _handshake(self, group_ns: int, offer_again: list | None = None) -> None:
         """Wait for the answer to the sample at ``group_ns``; none once the answerer left.
