@@ -61,7 +61,10 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
                                                                    initial_state="equilibrium0"))
             ctl0 = g.start("controller", "magnetic_controller",
                            ros_args(use_sim_time=True, library_file=str(library)))
-            assert wait_until(lambda: goal_pub.get_subscription_count() >= 1 and clock, 60.0)
+            # both goal subscribers matched, the recorder's and the controller's (counting
+            # one let the controller meet the latched goal after it was due: it then starts
+            # late, and the replay, whose goal comes in time, cannot match it)
+            assert wait_until(lambda: goal_pub.get_subscription_count() >= 2 and clock, 60.0)
             now = clock[-1]
             # latched: a subscriber that matches late still gets it; 2 s of plant time
             # (lock-step: 1-4 s of wall time) for it to arrive before it is due
@@ -77,6 +80,7 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
             # irreproducible: not what this test is about, so say so by name
             assert not any("lost command" in ln for ln in plant.lines), plant.lines[-5:]
             assert any("from the goal topic" in ln for ln in ctl_lines), ctl_lines[-10:]
+            assert not any("after its start_time" in ln for ln in ctl_lines), ctl_lines[-10:]
     finally:
         spin.stop()
         probe.destroy_node()
