@@ -441,17 +441,9 @@ def test_size_limit_splits_the_recording_and_the_reader_returns_every_message_in
 # ---------------------------------------------------------------- claim 6: goal-topic drops
 @pytest.fixture(scope="module")
 def library(tmp_path_factory, setup1, forces1):
-    """A library with one move, stable[0] -> stable[1] (no kick), as test_replay_controller."""
-    from test_controller import quintic
-
-    from kickcatch_ros.magnetic.equilibria import find_equilibria
-    from kickcatch_ros.magnetic.planner import PlanResult, save_library
-    stable = find_equilibria(setup1, forces1).stable_m
-    traj = quintic(setup1, forces1, stable[0], stable[1], 0.04)
-    path = tmp_path_factory.mktemp("lib") / "library.npz"
-    save_library(path, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0,
-                                                           None, 0.0, 0.0, 0)}, "setup1")
-    return path, stable
+    """A library with one move, stable[0] -> stable[1] (no kick): (path, stable)."""
+    from test_move_lifecycle import library_0_to_1
+    return library_0_to_1(tmp_path_factory, setup1, forces1)
 
 
 def test_goal_topic_drops_late_unknown_and_concurrent_goals_with_a_logged_reason(library, ctx):
