@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from kickcatch_ros.settings import SettingsError
-from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere.action_control import (IDEAL_SIGMA, ActionControlSettings,
                                                  SphereActionController, wrap_angle)
 from kickcatch_ros.sphere.kick_loop import (KickLoop, LoopSettings, Reference,
@@ -338,8 +338,8 @@ def test_extended_controller_reaches_phi_min_and_rests(sphere, table, mismatch_d
     assert all(r.learned["learned"] and not r.timed_out for r in reps)
     assert all(d.mode == "extended" for d in seen["decisions"])
     # the report's outcome is the plant's (noise only: the window mean of 20 samples)
-    n_true = ex.normal_3d(plant.n)
-    assert math.acos(min(1.0, float(ex.normal_3d(reps[-1].n1) @ n_true))) < math.radians(0.01)
+    n_true = geo.normal_3d(plant.n)
+    assert math.acos(min(1.0, float(geo.normal_3d(reps[-1].n1) @ n_true))) < math.radians(0.01)
 
 
 @pytest.mark.parametrize("mismatch_deg", [0.0, 12.0])

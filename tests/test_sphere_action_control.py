@@ -9,7 +9,7 @@ import pytest
 
 from kickcatch_ros.settings import PARAMS_DIR, SettingsError, load_param_file
 from kickcatch_ros.sphere import action_control as ac
-from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere.action_control import ActionControlSettings, SphereActionController
 
 D = math.pi / 180.0
@@ -80,11 +80,11 @@ def test_theta_and_phi_from_zero_rotation(tilt_deg, az_deg):
 def test_theta_and_phi_hand_cases():
     # e_y < 0 branch of (56): Theta = 2 pi - acos(e_x / |e_xy|)
     n = (0.1, 0.1)
-    theta, _ = ac.error_angles(n, ex.normal_3d((0.1, 0.05)))
+    theta, _ = ac.error_angles(n, geo.normal_3d((0.1, 0.05)))
     assert theta == pytest.approx(1.5 * math.pi)
     # Phi robust to rounding: identical normals give exactly 0, never NaN
     for n in [(0.0, 0.0), (0.3, -0.2), (1e-9, 0.0)]:
-        theta, phi = ac.error_angles(n, ex.normal_3d(n))
+        theta, phi = ac.error_angles(n, geo.normal_3d(n))
         assert phi == 0.0 and 0.0 <= theta < 2 * math.pi
     assert ac.error_angles((0.0, 0.0), np.array([0.0, 0.0, 1.0 + 1e-16]))[1] == 0.0
 
@@ -127,17 +127,17 @@ def test_references_beyond_the_workspace_are_clamped():
 def test_kick_target_is_the_foot_of_the_perpendicular():
     n = np.array([0.05, -0.02])
     for sigma, ref_xy in [(45 * D, (0.07, 0.01)), (200 * D, (-0.1, -0.1)), (300 * D, (0.1, -0.2))]:
-        ref = ex.normal_3d(ref_xy)
+        ref = geo.normal_3d(ref_xy)
         n_star, psi, s = ac.kick_target(n, sigma, ref)
         d = np.array([math.cos(sigma), math.sin(sigma)])
         assert s > 0 and np.allclose(n_star, n + s * d)
         assert (np.asarray(ref_xy) - n_star) @ d == pytest.approx(0.0, abs=1e-15)
         line = n + np.linspace(0, 2 * s, 2001)[:, None] * d          # closest point of the line
         assert np.min(np.linalg.norm(line - ref_xy, axis=1)) >= np.linalg.norm(n_star - ref_xy) - 1e-15
-        a3, b3 = ex.normal_3d(n), ex.normal_3d(n_star)
+        a3, b3 = geo.normal_3d(n), geo.normal_3d(n_star)
         assert psi == pytest.approx(math.acos(a3 @ b3), rel=1e-6)
     # a reference behind the kick line: a kick only goes forward (s clamped to 0)
-    n_star, psi, s = ac.kick_target(n, 45 * D, ex.normal_3d((0.0, -0.07)))
+    n_star, psi, s = ac.kick_target(n, 45 * D, geo.normal_3d((0.0, -0.07)))
     assert s == 0.0 and psi == 0.0 and np.array_equal(n_star, n)
 
 
@@ -348,7 +348,7 @@ def test_switching_mode_keeps_the_learned_state(prelearned):
 @pytest.fixture(scope="module")
 def table_model(tmp_path_factory):
     from kickcatch_ros.sphere.params import load_sphere
-    from kickcatch_ros.sphere.plant import default_table
+    from kickcatch_ros.sphere.primitives import default_table
     return default_table(load_sphere(), tmp_path_factory.mktemp("primitives")).model
 
 

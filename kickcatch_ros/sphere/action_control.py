@@ -3,7 +3,7 @@
 State: the surface normal n = (x_sn, y_sn) of eq. (53), unitless (2,); its
 3-D normal is (x, y, sqrt(1 - x^2 - y^2)). Angles in rad. Actions a = 0..3
 and their ideal directions sigma_a are those of
-:mod:`kickcatch_ros.sphere.experiments` (-45 deg - a 90 deg, mod 360).
+:mod:`kickcatch_ros.sphere.geometry` (-45 deg - a 90 deg, mod 360).
 
 One step per kick: :meth:`SphereActionController.decide` maps (n, reference)
 to a :class:`Decision` (action, intensity u_K); after the kick
@@ -61,7 +61,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from kickcatch_ros.settings import ParamSpec, SettingsError, validated
-from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 
 N_ACTIONS = 4
 MODES = ("basic", "extended")
@@ -153,7 +153,7 @@ def error_angles(n: Sequence[float], ref: np.ndarray) -> tuple[float, float]:
     Theta in [0, 2 pi): polar angle of (e_x, e_y) (0 when they vanish); Phi in
     [0, pi]: angle between the 3-D normals (55), robust to rounding.
     """
-    zn = ex.normal_3d(n)
+    zn = geo.normal_3d(n)
     e = np.asarray(ref, float) - zn
     theta = math.atan2(e[1], e[0]) % TWO_PI if (e[0] or e[1]) else 0.0
     return theta, angle_between(zn, np.asarray(ref, float))
@@ -175,7 +175,7 @@ def kick_target(n: Sequence[float], sigma: float, ref: np.ndarray) -> tuple[np.n
     d = np.array([math.cos(sigma), math.sin(sigma)])
     s = max(0.0, float((np.asarray(ref, float)[:2] - n) @ d))
     n_star = n + s * d
-    return n_star, angle_between(ex.normal_3d(n), ex.normal_3d(n_star)), s
+    return n_star, angle_between(geo.normal_3d(n), geo.normal_3d(n_star)), s
 
 
 # --- rotation-width network (59)-(60) and its inverse -------------------------------------------
@@ -288,7 +288,7 @@ def check_reference(ref: Any, max_tilt: float) -> tuple[np.ndarray, bool]:
     """(unit ref (3,), clamped) from a 3-D normal (z > 0) or its horizontal part (2,)."""
     a = _vector("ref", ref, (2, 3))
     if a.shape[0] == 2:
-        a = ex.normal_3d(check_normal("ref", a))
+        a = geo.normal_3d(check_normal("ref", a))
     norm = float(np.linalg.norm(a))
     if norm == 0.0 or a[2] <= 0.0:
         raise ValueError(f"ref = {a.tolist()} must point upwards (z > 0)")
@@ -299,7 +299,7 @@ def check_reference(ref: Any, max_tilt: float) -> tuple[np.ndarray, bool]:
     return np.array([xy[0], xy[1], math.cos(max_tilt)]), True
 
 
-IDEAL_SIGMA = np.array([math.radians(ex.action_sigma_deg(a)) for a in range(N_ACTIONS)])
+IDEAL_SIGMA = np.array([math.radians(geo.action_sigma_deg(a)) for a in range(N_ACTIONS)])
 
 
 @dataclass
@@ -401,7 +401,7 @@ class SphereActionController:
             return {**out, "reason": "basic mode does not learn"}
         s, st, a, u = self.settings, self._st, decision.action, decision.u_k
         dn = n1 - n0
-        psi_ach = angle_between(ex.normal_3d(n0), ex.normal_3d(n1))
+        psi_ach = angle_between(geo.normal_3d(n0), geo.normal_3d(n1))
         sigma_ach = math.atan2(dn[1], dn[0]) % TWO_PI if dn.any() else None
         psi_pred = self.width(a, u)
         e = psi_pred - psi_ach
@@ -474,7 +474,7 @@ def run_kicks(controller: SphereActionController, kick_fn: Callable[[np.ndarray,
         psi = math.nan
         if d.kick:
             n1 = check_normal("kick_fn result", kick_fn(n.copy(), d.action, d.u_k))
-            psi = angle_between(ex.normal_3d(n), ex.normal_3d(n1))
+            psi = angle_between(geo.normal_3d(n), geo.normal_3d(n1))
             if learn:
                 controller.learn(d, n, n1)
             n = n1

@@ -41,8 +41,8 @@ TABLES = {
 
 
 def cache_dir() -> Path:
-    """Where the tables live: the project cache (magnetic.forces.default_cache_dir) / sphere."""
-    from kickcatch_ros.magnetic.forces import default_cache_dir
+    """Where the tables live: the project cache (kickcatch_ros.rig.default_cache_dir) / sphere."""
+    from kickcatch_ros.rig import default_cache_dir
     return default_cache_dir() / "sphere"
 
 

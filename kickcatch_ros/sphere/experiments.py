@@ -3,20 +3,14 @@
 Every study returns a JSON-ready dict (SI inputs; angles in the dicts in
 degrees, times in ms, as the keys say) and can write PNG plots.
 
-Conventions used throughout:
+Conventions used throughout (normals n (2,), actions a, sigma_a, the sector
+and the rotation width Psi as in :mod:`kickcatch_ros.sphere.geometry`):
 
-* Surface normal n = (x_sn, y_sn) of eq. (53), the horizontal part of the
-  mirror normal (unitless, |n| = sin of the tilt).
-* Kick action a (0..3, eq. 52): the low voltage on beams a+1, a+2 (Fig. 2b
-  numbering, mod 4) and the high voltage on the other two. Action 0 is the
-  paper's kick "from the hind left" (V1 = V2 = 35 V, V3 = V4 = 80 V); it turns
-  the normal along the -45 deg line. Action a is action 0 turned by a x (-90
-  deg) about the vertical (:func:`~kickcatch_ros.sphere.model.rotate_quarter`),
-  so its ideal direction is sigma_a = -45 deg - a 90 deg.
-* Symmetry (Fig. 7): action 0 is mirror-symmetric about the line y = -x
-  (beams 1 <-> 2, 3 <-> 4). States with y_sn >= -x_sn (the "sector") are
-  computed, the others are mirrored (the offset of Section 4.1 moves from
-  beam 1 to beam 2), other actions are rotated.
+* Kick action 0 is the paper's kick "from the hind left" (V1 = V2 = 35 V,
+  V3 = V4 = 80 V); it turns the normal along the -45 deg line.
+* Symmetry (Fig. 7): states in the sector (y_sn >= -x_sn) are computed, the
+  others are mirrored (the offset of Section 4.1 moves from beam 1 to beam 2),
+  other actions are rotated.
 * Initial rotation: the sphere turned to (alpha, beta) about its full-sphere
   centre, which stays where it rests at zero rotation, then left without
   voltage for ``PRESETTLE_S`` so the rocking from that placement dies out
@@ -24,8 +18,6 @@ Conventions used throughout:
   Without static friction in the model (eqs. 46-48 vanish at zero slip),
   a turned sphere creeps back towards zero rotation; the kick dicts report
   that ``drift`` next to the kick's own change.
-* Rotation width Psi: angle between the initial and final normal, deg, signed
-  positive when the normal moves along the action's direction (Fig. 10).
 * Settle time: the last time the mirror normal turns faster than
   ``SETTLE_RATE_DEG_S`` (5 deg/s, a residual rocking of 0.02 deg at the
   model's ~23 ms rocking period; the creep of a sphere at 35 deg stays below
@@ -46,6 +38,9 @@ from typing import Sequence
 import numpy as np
 
 from kickcatch_ros.sphere import model
+from kickcatch_ros.sphere.geometry import (action_direction, action_sigma_deg, angles_from_normal,
+                                           in_sector, mirror_normal, rotate_normal,
+                                           rotation_width_deg)
 from kickcatch_ros.sphere.kinematics import rotation_matrix, surface_normal_xy
 from kickcatch_ros.sphere.params import SphereActuator
 from kickcatch_ros.sphere.simulate import RectPulses, simulate
@@ -55,54 +50,6 @@ PRESETTLE_S = 0.06         # s without voltage before a kick from a turned spher
 SETTLE_RATE_DEG_S = 5.0    # deg/s of the mirror normal, see module doc
 DT_EVAL_S = 2e-4           # s between stored samples
 V_LOW, V_HIGH = 35.0, 80.0 # V, Section 4.1 pulse amplitudes
-
-# --- symmetry of the surface normal (Fig. 7) -------------------------------------------------
-
-
-def rotate_normal(n: Sequence[float], turns: int) -> np.ndarray:
-    """n (2,) turned by turns x (-90 deg) about the vertical, as :func:`model.rotate_quarter`."""
-    th = -0.5 * math.pi * (turns % 4)
-    c, s = round(math.cos(th)), round(math.sin(th))
-    return np.array([c * n[0] - s * n[1], s * n[0] + c * n[1]])
-
-
-def mirror_normal(n: Sequence[float]) -> np.ndarray:
-    """n (2,) mirrored at the line y = -x, the symmetry axis of action 0."""
-    return np.array([-n[1], -n[0]])
-
-
-def in_sector(n: Sequence[float], tol: float = 1e-12) -> bool:
-    """True if y_sn >= -x_sn: the half-plane computed for action 0 (Fig. 7a)."""
-    return n[1] + n[0] >= -tol
-
-
-def action_direction(action: int) -> np.ndarray:
-    """Unit vector (2,) of the ideal normal change of ``action``."""
-    return rotate_normal(np.array([1.0, -1.0]) / math.sqrt(2.0), action)
-
-
-def action_sigma_deg(action: int) -> float:
-    """sigma_a of eq. (58): polar angle of the ideal kick direction, deg in [0, 360)."""
-    d = action_direction(action)
-    return math.degrees(math.atan2(d[1], d[0])) % 360.0
-
-
-def angles_from_normal(n: Sequence[float]) -> tuple[float, float]:
-    """(alpha, beta) rad with gamma = 0 giving the normal n (2,) of eq. (53)."""
-    beta = math.asin(n[0])
-    return math.asin(-n[1] / math.cos(beta)), beta
-
-
-def normal_3d(n: Sequence[float]) -> np.ndarray:
-    """Unit normal (3,) with horizontal part n (2,)."""
-    return np.array([n[0], n[1], math.sqrt(max(0.0, 1.0 - n[0] ** 2 - n[1] ** 2))])
-
-
-def rotation_width_deg(n0: Sequence[float], n1: Sequence[float], action: int = 0) -> float:
-    """Psi, deg: angle between the normals, signed by the motion along ``action``'s direction."""
-    a, b = normal_3d(n0), normal_3d(n1)
-    psi = math.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), a @ b))
-    return psi if (np.asarray(n1) - n0) @ action_direction(action) >= 0 else -psi
 
 
 def params_hash(p: SphereActuator, extra: dict | None = None) -> str:

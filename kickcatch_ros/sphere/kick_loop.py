@@ -38,6 +38,7 @@ import numpy as np
 
 from kickcatch_ros.settings import ParamSpec, SettingsError, validated
 from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere.action_control import Decision, SphereActionController, angle_between
 from kickcatch_ros.sphere.primitives import PrimitiveGrid
 
@@ -147,7 +148,7 @@ class Reference:
         if len(self.times) == 1:
             return self.normals[0].copy()
         xy = [np.interp(tau, self.times, self.normals[:, i]) for i in (0, 1)]
-        return ex.normal_3d(xy)
+        return geo.normal_3d(xy)
 
 
 # --- programs and reports --------------------------------------------------------------------------
@@ -188,12 +189,12 @@ class KickReport:
     @property
     def psi_achieved(self) -> float:
         """Rotation (rad) of the kick, as the learner measures it (eqs. 61-63)."""
-        return angle_between(ex.normal_3d(self.n0), ex.normal_3d(self.n1))
+        return angle_between(geo.normal_3d(self.n0), geo.normal_3d(self.n1))
 
     @property
     def phi_after(self) -> float:
         """Error angle Phi (rad) from the rest after the kick to the decision's reference."""
-        return angle_between(ex.normal_3d(self.n1), self.decision.ref)
+        return angle_between(geo.normal_3d(self.n1), self.decision.ref)
 
 
 @dataclass

@@ -34,7 +34,7 @@ Fidelities
 * ``full``: the 28-state model of :mod:`kickcatch_ros.sphere.model` with
   simulate.py's solver (LSODA, rtol 1e-6, compiled rhs and Jacobian),
   restarted exactly at every voltage edge, also inside a sample
-  (:class:`FullStepper`). ``integrator.keep_solver`` (default) keeps one
+  (:class:`~kickcatch_ros.sphere.steppers.FullStepper`). ``integrator.keep_solver`` (default) keeps one
   solver running across samples between edges (samples from its dense
   output: ~0.15 ms per sample at rest, ~0.4 s CPU per 100 ms kick on this
   machine); false restarts it every sample via simulate() (~1.1 ms at rest,
@@ -89,39 +89,42 @@ turnaround of the rocking does not count).
 Safety: an integrator failure or a non-finite or unphysical outcome freezes
 the sphere at rest at its last finite orientation with every beam at 0 V
 and reports ERROR until a reset.
+
+Code: this module holds what the fidelities share (sampling, commands,
+watchdog, sensor, safety, diagnostics); the physics of each fidelity is one
+stepper of :mod:`kickcatch_ros.sphere.steppers`, chosen once by
+``sphere.fidelity`` (:data:`~kickcatch_ros.sphere.steppers.STEPPERS`).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from kickcatch_ros.contract import KICK_MAX_LEAD_S
-from kickcatch_ros.magnetic.plant import Status
+from kickcatch_ros.contract import KICK_MAX_LEAD_S, SPHERE_RATE_HZ
+from kickcatch_ros.rig import Status
 from kickcatch_ros.settings import ParamSpec, SampledSettings, SettingsError, validated
 from kickcatch_ros.sphere import experiments as ex
-from kickcatch_ros.sphere import model
 from kickcatch_ros.sphere import primitives as pr
-from kickcatch_ros.sphere.kinematics import cardan_from_matrix, rotation_matrix
 from kickcatch_ros.sphere.params import SphereActuator
-from kickcatch_ros.sphere.simulate import RectPulses, simulate
+from kickcatch_ros.sphere.simulate import RectPulses
+from kickcatch_ros.sphere.steppers import (EDGE_EPS_S, STEPPERS, KickLog, KickRecord, Program,
+                                           SphereStepperError, Stepper)
 
 N_BEAMS = 4
-EDGE_EPS_S = 1e-12          # s: edges this close to a sample boundary fall on it
 MAX_TILT_DEG = 45.0         # largest tilt reset_to_normal accepts (workspace ~40 deg)
 
 _P = "sphere."
 SPHERE_PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(_P + "fidelity", "str", "full (28-state model) or discrete (eq. 52 primitive table)",
-              choices=("full", "discrete"), default="full"),
+              choices=tuple(STEPPERS), default="full"),
     # 1 kHz: a kick's edges are executed exactly whatever the rate; the sphere settles in
     # 50-80 ms and rocks with a ~23 ms period, so 1 kHz gives >20 samples per rocking
     # period and ~100 per kick, while the paper's controller decides once per kick.
     ParamSpec(_P + "sample_rate_hz", "float", "Hz, sensor and command sample rate", 100.0,
-              20000.0, default=1000.0),
+              20000.0, default=SPHERE_RATE_HZ),
     ParamSpec(_P + "seed", "int", "seed of sensor noise and kick scatter", 0, 2**31 - 1, default=1),
     ParamSpec(_P + "initial_normal", "float[]", "mirror normal (3,) of the initial rest, plant frame",
               -1.0, 1.0, default=(0.0, 0.0, 1.0)),
@@ -238,135 +241,6 @@ class Truth:
     settled: bool           # at rest, no program pending or running
 
 
-@dataclass
-class KickRecord:
-    """One kick (full: one actuation episode). Normals are (x_sn, y_sn) of eq. (53)."""
-
-    t_start: float                      # s, plant time
-    n0: np.ndarray                      # (2,) normal at the start
-    transform: np.ndarray               # (2, 2) M = s R(theta) of mismatch and scatter
-    action: int | None = None           # primitive action (None: not a primitive)
-    u_k: float | None = None            # primitive intensity
-    dn_model: np.ndarray | None = None  # (2,) the model's / table's change (full: at settle)
-    n1: np.ndarray | None = None        # (2,) normal when settled (mismatch included)
-    t_settled: float | None = None      # s
-    settle_s: float | None = None       # discrete: transition time
-    outside_table: bool = False
-
-    @property
-    def dn(self) -> np.ndarray | None:
-        """(2,) the applied normal change n1 - n0 (None until settled)."""
-        return None if self.n1 is None else self.n1 - self.n0
-
-
-@dataclass
-class _Program:
-    t0: float                           # s, plant time of the program origin
-    t_end: float                        # s, last falling edge
-    pulses: RectPulses                  # absolute start times
-    action: int | None = None
-    u_k: float | None = None
-    t_kick: float = 0.0                 # s, first edge
-    started: bool = False
-
-    def nonzero(self) -> bool:
-        return any(a > 0.0 and w > 0.0 for a, w in zip(self.pulses.amplitude, self.pulses.width))
-
-
-class SphereStepperError(RuntimeError):
-    """The full model's integration failed or produced a non-finite state."""
-
-
-class FullStepper:
-    """The full model over one sample of piecewise-constant voltage segments.
-
-    ``keep_solver`` (default): one LSODA solver (rtol 1e-6, the compiled rhs
-    and Jacobian of :mod:`simulate`) runs on while the voltages stay the
-    same; a sample's end state is its dense output, so the solver's own step
-    sizes carry over (at rest it takes steps of many samples). It restarts at
-    every voltage change, at a program edge (its t_bound, so an edge is hit
-    exactly, as simulate() does), and whenever the state handed in is not
-    the one it returned (a reset, a mismatch re-base). Otherwise
-    :func:`simulate` per sample: the solver restarts at every sample boundary.
-    """
-
-    def __init__(self, p: SphereActuator, keep_solver: bool = True, rtol: float = 1e-6):
-        from kickcatch_ros.sphere.compiled import pack
-        from kickcatch_ros.sphere.simulate import default_atol
-
-        self.p, self.keep_solver, self.rtol = p, keep_solver, rtol
-        self._c, self._w = pack(p)
-        self._atol = default_atol()
-        self._solver = None
-        self._u = self._out = None
-        self._t_out = math.nan
-        self.restarts = 0
-
-    def step(self, x: np.ndarray, segments: Sequence[tuple[float, float, np.ndarray]],
-             t_bound: float = math.inf) -> np.ndarray:
-        """x (28,) at the end of [(t0, t1, u (4,) V), ...] (plant s, contiguous) from x at the start.
-
-        ``t_bound``: the next voltage edge known in advance (s, >= the last t1).
-        """
-        try:
-            x1 = (self._step_kept(x, segments, t_bound) if self.keep_solver
-                  else self._step_restarted(x, segments))
-        except (RuntimeError, ValueError, ArithmeticError) as exc:
-            self._solver = None
-            raise SphereStepperError(str(exc)) from exc
-        if not np.all(np.isfinite(x1)):
-            self._solver = None
-            raise SphereStepperError("non-finite state")
-        return x1
-
-    def _step_restarted(self, x, segments) -> np.ndarray:
-        t0 = segments[0][0]
-        local = [(a - t0, b - t0, u) for a, b, u in segments]
-        t_end = local[-1][1]
-        return simulate(self.p, x, t_end, _Segments(local), t_eval=np.array([t_end]),
-                        rtol=self.rtol).x[-1]
-
-    def _step_kept(self, x, segments, t_bound) -> np.ndarray:
-        from scipy.integrate import LSODA
-        from kickcatch_ros.sphere.simulate import _callbacks
-
-        xc = np.asarray(x, float)
-        last = len(segments) - 1
-        for i, (a, b, u) in enumerate(segments):
-            sol = self._solver
-            if (sol is None or sol.status != "running" or not np.array_equal(u, self._u)
-                    or abs(a - self._t_out) > EDGE_EPS_S or not np.array_equal(xc, self._out)):
-                u_seg = np.array(u, float)
-                fun, jac = _callbacks(lambda t, u_seg=u_seg: u_seg, self._c, self._w)
-                # inner segments end at an edge; the last at the sample end, edge or not
-                bound = t_bound if i == last and t_bound > b + EDGE_EPS_S else b
-                sol = self._solver = LSODA(fun, a, xc, a + 1e3 if math.isinf(bound) else bound,
-                                           rtol=self.rtol, atol=self._atol, jac=jac)
-                self._u = u_seg
-                self.restarts += 1
-            while sol.t < b - EDGE_EPS_S:
-                msg = sol.step()
-                if sol.status == "failed":
-                    raise RuntimeError(f"integration failed at t = {sol.t:.6g} s: {msg}")
-            xc = sol.y.copy() if abs(sol.t - b) <= EDGE_EPS_S else sol.dense_output()(b)
-            self._out, self._t_out = xc.copy(), b
-        return xc
-
-
-class _Segments:
-    piecewise_constant = True
-
-    def __init__(self, segments):
-        self.segments = segments
-        self.breakpoints = tuple(s[0] for s in segments[1:])
-
-    def __call__(self, tau: float) -> np.ndarray:
-        for t0, t1, u in self.segments:
-            if tau < t1:
-                return u
-        return self.segments[-1][2]
-
-
 # --- programs and primitives ------------------------------------------------------------------
 
 def program_to_action(amplitude: Sequence[float], delay: Sequence[float], width: Sequence[float],
@@ -413,70 +287,7 @@ def program_to_action(amplitude: Sequence[float], delay: Sequence[float], width:
     return fits[0][0], fits[0][1], None
 
 
-@dataclass
-class PrimitiveTable:
-    """A loaded primitive table: the discrete model, its grid and settle times."""
-
-    model: pr.DiscreteSphereModel
-    grid: pr.PrimitiveGrid
-    settle_ms: np.ndarray | None        # (n, n, m) or None
-    path: str
-
-    def __post_init__(self):
-        from scipy.interpolate import RegularGridInterpolator
-
-        self._settle = None
-        if self.settle_ms is not None:
-            s = np.where(np.isfinite(self.settle_ms), self.settle_ms, 1e3 * self.grid.window)
-            ax, u = self.model.axis, self.model.u_k
-            self._settle = (RegularGridInterpolator((ax, ax), s[:, :, 0]) if len(u) == 1 else
-                            RegularGridInterpolator((ax, ax, u), s))
-
-    def settle_s(self, n: Sequence[float], action: int, u_k: float) -> float:
-        """Settle time (s) of a kick: the table's, interpolated like dn; else its window."""
-        if self._settle is None:
-            return self.grid.window
-        lim = self.model.axis[-1]
-        q = np.clip(ex.rotate_normal(n, -action), -lim, lim)
-        u = float(np.clip(u_k, self.model.u_k[0], self.model.u_k[-1]))
-        val = float(self._settle(np.array([*q, u] if len(self.model.u_k) > 1 else q))[0])
-        return min(max(1e-3 * val, 0.0), self.grid.window)
-
-    def covers(self, n: Sequence[float], action: int) -> bool:
-        q = ex.rotate_normal(n, -action)
-        return bool(np.all(np.abs(q) <= self.model.axis[-1] + 1e-12))
-
-
-_TABLES: dict[tuple[str, float], PrimitiveTable] = {}
-
-
-def load_table(path: str | Path) -> PrimitiveTable:
-    """Load (once per process and file version) a primitive table written by build_primitives."""
-    path = Path(path).resolve()
-    key = (str(path), path.stat().st_mtime)
-    if key not in _TABLES:
-        m = pr.DiscreteSphereModel.from_file(path)
-        g = dict(m.meta.get("grid", {}))
-        if "u_k" in g:
-            g["u_k"] = tuple(g["u_k"])
-        with np.load(path) as z:
-            settle = np.asarray(z["settle_ms"], float) if "settle_ms" in z.files else None
-        _TABLES[key] = PrimitiveTable(m, pr.PrimitiveGrid(**g), settle, str(path))
-    return _TABLES[key]
-
-
-def default_table(p: SphereActuator, cache_dir: str | Path) -> PrimitiveTable:
-    """The default PrimitiveGrid table in ``cache_dir``, built on first use (~8 s CPU)."""
-    grid = pr.PrimitiveGrid()
-    _, npz = pr.cache_paths(cache_dir, pr.cache_key(p, grid))
-    if not npz.exists():
-        out = pr.build_primitives(p, grid, cache_dir, workers=2, progress=False)
-        if not out["complete"]:
-            raise RuntimeError(f"primitive table {npz} could not be built")
-    return load_table(npz)
-
-
-# --- geometry helpers -------------------------------------------------------------------------
+# --- settings helpers -------------------------------------------------------------------------
 
 def _unit_normal(n: Sequence[float]) -> np.ndarray:
     """n (3,) normalised; ValueError unless finite, upward and within MAX_TILT_DEG."""
@@ -493,51 +304,17 @@ def _unit_normal(n: Sequence[float]) -> np.ndarray:
     return v
 
 
-def _rot2(theta_rad: float) -> np.ndarray:
-    c, s = math.cos(theta_rad), math.sin(theta_rad)
-    return np.array([[c, -s], [s, c]])
-
-
-def _normal3(x: np.ndarray) -> np.ndarray:
-    """Mirror normal (3,) of state x (28,): body z in the inertial frame."""
-    return rotation_matrix(x[model.PSI])[:, 2].copy()
-
-
-def turn_state_to_normal(x: np.ndarray, m: np.ndarray, d_cog: float) -> np.ndarray:
-    """x (28,) with the sphere turned about its full-sphere centre so that its normal is m (3,).
-
-    Smallest rotation R from the current normal to m (axis normal x m); the
-    attitude becomes R A, the centre of gravity moves with it around the
-    fixed full-sphere centre, its velocity turns with R; the body-frame
-    angular velocity and the beams are unchanged.
-    """
-    a = rotation_matrix(x[model.PSI])
-    n = a[:, 2]
-    v = np.cross(n, m)
-    s, c = float(np.linalg.norm(v)), float(n @ m)
-    out = np.array(x, float).copy()
-    if s < 1e-15:
-        return out
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    r = np.eye(3) + k + k @ k * ((1.0 - c) / (s * s))
-    a1 = r @ a
-    off = np.array([0.0, 0.0, d_cog])
-    centre = x[model.XI] + a @ off
-    out[model.PSI] = cardan_from_matrix(a1)
-    out[model.XI] = centre - rotation_matrix(out[model.PSI]) @ off
-    out[model.XID] = r @ x[model.XID]
-    return out
-
-
-def _smoothstep(s: float) -> float:
-    s = min(max(s, 0.0), 1.0)
-    return s * s * (3.0 - 2.0 * s)
-
-
 # --- the plant --------------------------------------------------------------------------------
 
 class SpherePlant:
-    """The emulated sphere micromirror: physics (full or discrete) plus sensor, limits, safety."""
+    """The emulated sphere micromirror: sensor, limits, safety around one fidelity's stepper.
+
+    ``stepper``: the :class:`~kickcatch_ros.sphere.steppers.Stepper` of
+    ``sphere.fidelity`` (the physics and its state); ``grid``: the
+    PrimitiveGrid programs are mapped to actions with; ``table``: the
+    discrete fidelity's primitive table (else None); ``kicks``: the running
+    and the last kick (:attr:`kick`, :attr:`last_kick`).
+    """
 
     def __init__(self, p: SphereActuator, settings: SpherePlantSettings):
         self.p = p
@@ -546,23 +323,34 @@ class SpherePlant:
         self.dt = settings.dt
         self.u_max = settings[_P + "max_voltage_v"]
         self.stats = SphereCommandStats()
-        self.stepper = FullStepper(p, settings[_P + "integrator.keep_solver"])
-        self.table: PrimitiveTable | None = None
-        if self.fidelity == "discrete":
-            f = settings[_P + "primitives_file"]
-            if f:
-                if not Path(f).exists():
-                    raise FileNotFoundError(f"sphere.primitives_file {f} does not exist (build one "
-                                            "with `kickcatch sphere primitives`)")
-                self.table = load_table(f)
-            else:
-                self.table = default_table(p, settings[_P + "primitives_cache_dir"])
-            self.grid = self.table.grid
-            ex.rest(p)              # truth() places the rest state at the normal
-        else:
-            self.grid = pr.PrimitiveGrid()
-            ex.warm(p)              # load the compiled model before the first sample
+        # Two streams, so the noise of a sample never depends on when a kick came.
+        seed = settings[_P + "seed"]
+        self.rng = np.random.default_rng([seed, 0])                    # sensor noise
+        self.kicks = KickLog(settings, np.random.default_rng([seed, 1]), self.stats)  # kick scatter
+        self.stepper: Stepper = STEPPERS[self.fidelity](p, settings, self.kicks)
+        self.grid: pr.PrimitiveGrid = self.stepper.grid
+        self.table: pr.PrimitiveTable | None = self.stepper.table
         self.reset_to_normal(settings[_P + "initial_normal"])
+
+    @property
+    def kick(self) -> KickRecord | None:
+        """The running kick (full: actuation episode), None at rest."""
+        return self.kicks.current
+
+    @property
+    def last_kick(self) -> KickRecord | None:
+        """The last finished (or faulted) kick."""
+        return self.kicks.last
+
+    @property
+    def x(self) -> np.ndarray:
+        """Full fidelity: the model state (28,) without the running kick's mismatch map."""
+        return self.stepper.x
+
+    @property
+    def n(self) -> np.ndarray:
+        """Discrete fidelity: the normal (2,), mismatch included."""
+        return self.stepper.n
 
     # ----------------------------------------------------------------- reset
     def reset_to(self, target: str) -> np.ndarray:
@@ -584,26 +372,15 @@ class SpherePlant:
         Raises ValueError if n is not finite, upward and within 45 deg.
         """
         v = _unit_normal(n)
-        nxy = (float(v[0]), float(v[1]))
-        if self.fidelity == "full":
-            self.x = np.array(ex.initial_state(self.p, nxy), float)
-        else:
-            self.n = np.array(nxy)
+        self.stepper.reset((float(v[0]), float(v[1])))
         self.k = getattr(self, "k", 0)
         self.t = self.k * self.dt
         self.u_cmd = np.zeros(N_BEAMS)
         self.last_cmd_t = -math.inf
         self.watchdog_active = False
-        self.program: _Program | None = None
-        self.kick: KickRecord | None = None          # running kick / episode
-        self.last_kick: KickRecord | None = None     # the last finished one
-        self._quiet_since = -math.inf                # at rest
+        self.program: Program | None = None
+        self.kicks.clear()
         self.fault: str | None = None
-        if not hasattr(self, "rng"):
-            # Two streams, so the noise of a sample never depends on when a kick came.
-            seed = self.settings[_P + "seed"]
-            self.rng = np.random.default_rng([seed, 0])        # sensor noise
-            self.kick_rng = np.random.default_rng([seed, 1])   # kick scatter
         return self.normal()
 
     # -------------------------------------------------------------- commands
@@ -632,10 +409,10 @@ class SpherePlant:
             self.stats.rejected_stale += 1
             return None, f"stale command ({age_s * 1e3:.3f} ms old)"
         clipped = np.clip(u, 0.0, self.u_max)
-        if self.fidelity == "discrete" and np.any(clipped > 0.0):
+        why = self.stepper.setpoint_reason(clipped)
+        if why is not None:
             self.stats.rejected_not_primitive += 1
-            return None, ("discrete fidelity: non-zero streamed voltages are not a primitive; "
-                          "send a pulse program")
+            return None, why
         if np.any(clipped != u):
             self.stats.saturated += 1
         return clipped, None
@@ -686,26 +463,18 @@ class SpherePlant:
                     f"{KICK_MAX_LEAD_S:g} s)")
         tol = (self.settings[_P + "discrete.voltage_tol_v"], self.settings[_P + "discrete.time_tol_s"])
         action, u_k, why = program_to_action(sat, d, w, self.grid, *tol)
-        if self.fidelity == "discrete":
-            if self.program is not None or self.kick is not None:
-                st.programs_rejected_busy += 1
-                end = (self.kick.t_start + self.kick.settle_s) if self.kick else self.program.t_end
-                return (f"discrete fidelity: kick in progress until t = {end:.4f} s; the discrete "
-                        "model kicks a resting sphere only")
-            if why is None and action is not None:
-                u_lo, u_hi = float(self.table.model.u_k[0]), float(self.table.model.u_k[-1])
-                tol_u = tol[0] / (self.grid.v_max - self.grid.v_low)
-                if not u_lo - tol_u <= u_k <= u_hi + tol_u:
-                    why = (f"u_K = {u_k:.4f} outside the table's intensities [{u_lo:g}, {u_hi:g}] "
-                           "(no extrapolation)")
-                u_k = float(np.clip(u_k, u_lo, u_hi))
-            if why is not None:
-                st.programs_rejected_not_primitive += 1
-                return f"discrete fidelity: {why}"
+        busy = self.stepper.busy_reason(self.program)
+        if busy is not None:
+            st.programs_rejected_busy += 1
+            return busy
+        u_k, why = self.stepper.primitive_reason(action, u_k, why)
+        if why is not None:
+            st.programs_rejected_not_primitive += 1
+            return why
         st.programs_saturated += int(np.any(sat != a))
         if self.program is not None:
             st.programs_replaced += 1
-        self.program = _Program(start, start + length, RectPulses(
+        self.program = Program(start, start + length, RectPulses(
             tuple(sat.tolist()), tuple((start + d).tolist()), tuple(w.tolist())),
             action, u_k, start + float(np.min(d)))
         self._note_command()
@@ -714,8 +483,7 @@ class SpherePlant:
 
     def state_is_finite(self) -> bool:
         """True while the model state (full: x, discrete: the normal) is finite."""
-        state = self.x if self.fidelity == "full" else self.n
-        return bool(np.all(np.isfinite(state)))
+        return self.stepper.is_finite()
 
     def _note_command(self) -> None:
         self.last_cmd_t = self.t
@@ -724,11 +492,7 @@ class SpherePlant:
     # ---------------------------------------------------------------- sensors
     def normal(self) -> np.ndarray:
         """True mirror normal (3,), unit vector (mismatch included)."""
-        if self.fidelity == "discrete":
-            return ex.normal_3d(self.n)
-        if self.kick is None or self._identity(self.kick):
-            return _normal3(self.x)
-        return ex.normal_3d(self._apparent_xy())
+        return self.stepper.normal()
 
     def measure(self) -> Measurement:
         """The sensor reading of this sample: the normal plus seeded noise, renormalised."""
@@ -737,21 +501,15 @@ class SpherePlant:
 
     def truth(self) -> Truth:
         """Ground truth of this sample."""
-        if self.fidelity == "discrete":
-            psi = np.array([*ex.angles_from_normal(self.n), 0.0])
-            x = ex.placed_state(self.p, self.n)
-        else:
-            x = self._apparent_state()
-            psi = x[model.PSI].copy()
+        x, psi = self.stepper.truth_state()
         return Truth(self.t, x, self.normal(), psi, self._voltage_at(self.t, self._stream()),
                      self.settled)
 
     @property
     def settled(self) -> bool:
-        """At rest: no program pending or running, no kick in progress (see module doc)."""
-        if self.fidelity == "discrete":
-            return self.program is None and self.kick is None
-        return self.program is None and self.kick is None and not np.any(self._stream() > 0.0)
+        """At rest: no program pending or running, no kick in progress, every streamed voltage
+        0 V (see module doc; the discrete fidelity holds none but 0 V)."""
+        return self.kick is None and self._idle()
 
     # ---------------------------------------------------------------- physics
     def advance(self) -> None:
@@ -759,20 +517,18 @@ class SpherePlant:
         self._watchdog()
         t0, t1 = self.t, (self.k + 1) * self.dt
         if self.fault is None:
-            if self.fidelity == "full":
-                self._advance_full(t0, t1)
-            else:
-                self._advance_discrete(t0, t1)
+            try:
+                self.stepper.advance(t0, t1, self.program, self._segments(t0, t1),
+                                     self._next_edge(t1))
+            except SphereStepperError as exc:
+                self._hold_safe(str(exc))
         self.k += 1
         self.t = self.k * self.dt
         if self.program is not None and self.t >= self.program.t_end - EDGE_EPS_S:
             self.last_cmd_t = max(self.last_cmd_t, self.program.t_end)   # a command until its end
             self.program = None
         if self.fault is None:
-            if self.fidelity == "full":
-                self._settle_full()
-            else:
-                self._settle_discrete()
+            self.stepper.settle(self.t, self._idle())
 
     def _watchdog(self) -> None:
         last = self.last_cmd_t
@@ -786,6 +542,10 @@ class SpherePlant:
 
     def _stream(self) -> np.ndarray:
         return np.zeros(N_BEAMS) if self.fault else self.u_cmd
+
+    def _idle(self) -> bool:
+        """No program pending or running and every streamed voltage 0 V."""
+        return self.program is None and not np.any(self._stream() > 0.0)
 
     def _voltage_at(self, t: float, stream: np.ndarray) -> np.ndarray:
         if self.fault:
@@ -815,113 +575,12 @@ class SpherePlant:
         later = [e for e in (pg.t0, pg.t_end, *pg.pulses.breakpoints) if e >= t1 - EDGE_EPS_S]
         return min(later) if later else math.inf
 
-    def _start_kick(self, n0: np.ndarray, action: int | None, u_k: float | None) -> KickRecord:
-        s = self.settings
-        e_w, e_d = self.kick_rng.standard_normal(2)          # drawn for every kick
-        scale = s[_P + "mismatch.width_scale"] * max(0.0, 1.0 + s[_P + "kick.scatter_rel"] * e_w)
-        theta = s[_P + "mismatch.direction_deg"] + s[_P + "kick.scatter_direction_deg"] * e_d
-        self.stats.kicks += 1
-        return KickRecord(self.t, n0.copy(), scale * _rot2(math.radians(theta)), action, u_k)
-
-    @staticmethod
-    def _identity(kick: KickRecord) -> bool:
-        return bool(np.all(kick.transform == np.eye(2)))
-
-    # full fidelity
-    def _apparent_xy(self) -> np.ndarray:
-        n = ex.normal_of(self.x)
-        k = self.kick
-        if k is None or self._identity(k):
-            return n
-        return k.n0 + k.transform @ (n - k.n0)
-
-    def _apparent_state(self) -> np.ndarray:
-        if self.kick is None or self._identity(self.kick):
-            return self.x.copy()
-        return turn_state_to_normal(self.x, ex.normal_3d(self._apparent_xy()), self.p.d_cog)
-
-    def _advance_full(self, t0: float, t1: float) -> None:
-        segs = self._segments(t0, t1)
-        pg = self.program
-        if pg is not None and not pg.started and pg.t0 < t1 - EDGE_EPS_S:
-            pg.started = True
-            if pg.nonzero():
-                if self.kick is not None:
-                    self._finish_full_kick()            # commit the unfinished kick first
-                self.kick = self._start_kick(ex.normal_of(self.x), pg.action, pg.u_k)
-        if self.kick is None and any(np.any(u > 0.0) for _, _, u in segs):
-            self.kick = self._start_kick(ex.normal_of(self.x), None, None)
-        try:
-            self.x = self.stepper.step(self.x, segs, self._next_edge(t1))
-        except (SphereStepperError, FloatingPointError, ValueError, ArithmeticError) as exc:
-            self._hold_safe(f"integrator failure at t = {t0:.6f} s: {exc}")
-
-    def _settle_full(self) -> None:
-        s = self.settings
-        quiet = (self.program is None and not np.any(self._stream() > 0.0)
-                 and ex.normal_rate_deg_s(self.x) < s[_P + "settle.rate_deg_s"])
-        if not quiet:
-            self._quiet_since = math.inf
-            return
-        self._quiet_since = min(self._quiet_since, self.t)
-        if self.kick is not None and self.t - self._quiet_since >= s[_P + "settle.hold_s"] - 1e-12:
-            self._finish_full_kick()
-
-    def _finish_full_kick(self) -> None:
-        k = self.kick
-        k.dn_model = ex.normal_of(self.x) - k.n0
-        if not self._identity(k):
-            self.x = turn_state_to_normal(self.x, ex.normal_3d(self._apparent_xy()), self.p.d_cog)
-        k.n1, k.t_settled = ex.normal_of(self.x), self.t
-        self.kick, self.last_kick = None, k
-
-    # discrete fidelity
-    def _advance_discrete(self, t0: float, t1: float) -> None:
-        pg = self.program
-        if pg is None or pg.started or pg.t_kick >= t1 - EDGE_EPS_S:
-            return
-        pg.started = True
-        if pg.action is None:
-            return                                      # an all-zero program: no kick
-        k = self._start_kick(self.n, pg.action, pg.u_k)
-        k.t_start = pg.t_kick
-        k.outside_table = not self.table.covers(self.n, pg.action)
-        self.stats.kicks_outside_table += int(k.outside_table)
-        dn = self.table.model.delta_n(self.n, pg.action, pg.u_k)
-        k.dn_model = np.asarray(dn, float)
-        k.n1 = self.n + (k.dn_model if self._identity(k) else k.transform @ k.dn_model)
-        k.settle_s = self.table.settle_s(self.n, pg.action, pg.u_k)
-        if not (np.all(np.isfinite(k.n1)) and float(k.n1 @ k.n1) < 1.0):
-            self._hold_safe(f"discrete model outcome {k.n1} is not a normal (kick at t = {t0:.6f} s)")
-            return
-        self.kick = k
-
-    def _settle_discrete(self) -> None:
-        k = self.kick
-        if k is None:
-            return
-        if k.settle_s <= 0.0 or self.t - k.t_start >= k.settle_s - EDGE_EPS_S:
-            self.n = k.n1.copy()
-            k.t_settled = self.t
-            self.kick, self.last_kick = None, k
-        else:
-            self.n = k.n0 + _smoothstep((self.t - k.t_start) / k.settle_s) * (k.n1 - k.n0)
-
     def _hold_safe(self, reason: str) -> None:
         """Freeze at rest at the last finite orientation with every beam at 0 V."""
         self.fault = reason
         self.program = None
-        if self.fidelity == "full":
-            x = self._apparent_state() if np.all(np.isfinite(self.x)) else ex.rest(self.p).copy()
-            psi = x[model.PSI] if np.all(np.isfinite(x[model.PSI])) else np.zeros(3)
-            safe = ex.rest(self.p).copy()
-            off = np.array([0.0, 0.0, self.p.d_cog])
-            safe[model.XI] = safe[model.XI] + off - rotation_matrix(psi) @ off
-            safe[model.PSI] = psi
-            self.x = safe
-        if self.kick is not None:
-            self.kick.t_settled = None
-            self.last_kick, self.kick = self.kick, None
+        self.stepper.hold_safe()
+        self.kicks.abort()
 
     # ------------------------------------------------------------ diagnostics
     def status(self) -> list[Status]:

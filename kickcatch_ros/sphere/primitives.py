@@ -2,7 +2,7 @@
 
 State x_t: the surface normal n = (x_sn, y_sn) of eq. (53) (or Cardan
 angles alpha, beta in rad). Actions a = 0..3 and the symmetry of Fig. 7 are
-those of :mod:`kickcatch_ros.sphere.experiments`: action 0 puts v_low on
+those of :mod:`kickcatch_ros.sphere.geometry`: action 0 puts v_low on
 beams 1-2 and the high voltage ``u_k_to_voltage(u_K)`` on beams 3-4, for
 ``width_low``/``width_high`` s after ``delay``; action a is that turned by
 a x (-90 deg).
@@ -22,6 +22,11 @@ The discrete model interpolates the normal change dn (2,) linearly over
 (x_sn, y_sn, u_K) with ``scipy.interpolate.RegularGridInterpolator``, as the
 paper's "linearly interpolated lookup table" (Section 5); queries outside the
 grid are clipped to it. A table of one intensity ignores u_K.
+
+Loading (the plant's discrete fidelity): :func:`load_table` reads a table
+once per process and file version into a :class:`PrimitiveTable` (the
+discrete model, its grid and the interpolated settle times);
+:func:`default_table` builds the default grid's table on first use.
 """
 from __future__ import annotations
 
@@ -36,6 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere.kinematics import surface_normal_xy
 from kickcatch_ros.sphere.params import SphereActuator
 
@@ -72,7 +78,7 @@ class PrimitiveGrid:
         """(i, j, m) of the sector points: x_sn = axis[i], y_sn = axis[j], u_K = u_k[m]."""
         a = self.axis
         return [(i, j, m) for i in range(self.n_points) for j in range(self.n_points)
-                if ex.in_sector((a[i], a[j])) for m in range(len(self.u_k))]
+                if geo.in_sector((a[i], a[j])) for m in range(len(self.u_k))]
 
     def kick(self, u_k: float, v_off: float = 0.0) -> ex.Kick:
         """Action-0 kick of intensity u_K with v_off (V) on beam 1."""
@@ -213,7 +219,7 @@ def _write_table(path: Path, grid: PrimitiveGrid, key: str, done: dict) -> None:
     for i in range(n):
         for j in range(n):
             if np.isnan(delta[i, j, 0, 0]):          # outside the sector: Fig. 7a mirror
-                delta[i, j] = [ex.mirror_normal(d) for d in delta[n - 1 - j, n - 1 - i]]
+                delta[i, j] = [geo.mirror_normal(d) for d in delta[n - 1 - j, n - 1 - i]]
                 settle[i, j] = settle[n - 1 - j, n - 1 - i]
     np.savez(path, axis=grid.axis, u_k=np.asarray(grid.u_k, float), delta=delta, settle_ms=settle,
              key=key, grid=json.dumps(dataclasses.asdict(grid)))
@@ -246,28 +252,93 @@ class DiscreteSphereModel:
     @staticmethod
     def sigma_deg(action: int) -> float:
         """Ideal kick direction sigma_a, deg (eq. 58)."""
-        return ex.action_sigma_deg(action)
+        return geo.action_sigma_deg(action)
 
     def delta_n(self, n: Sequence[float], action: int, u_k: float) -> np.ndarray:
         """Normal change (2,) of ``action`` (0..3) with intensity u_K from normal n (2,)."""
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"action must be 0..{N_ACTIONS - 1}, got {action}")
-        q = ex.rotate_normal(n, -action)                    # into the action-0 frame
+        q = geo.rotate_normal(n, -action)                   # into the action-0 frame
         lim = self.axis[-1]
         q = np.clip(q, -lim, lim)
         u = float(np.clip(u_k, self.u_k[0], self.u_k[-1]))
         d = self._interp(np.array([*q, u] if len(self.u_k) > 1 else q))[0]
-        return ex.rotate_normal(d, action)
+        return geo.rotate_normal(d, action)
 
     def step(self, x: Sequence[float], action: int, u_k: float = 1.0, *, angles: bool = False) -> np.ndarray:
         """x_{t+1} (2,): the normal after one kick, or (alpha, beta) rad if ``angles``."""
         n = surface_normal_xy(np.array([x[0], x[1], 0.0])) if angles else np.asarray(x, float)
         n1 = n + self.delta_n(n, action, u_k)
-        return np.array(ex.angles_from_normal(n1)) if angles else n1
+        return np.array(geo.angles_from_normal(n1)) if angles else n1
 
     def rotation_width_deg(self, n: Sequence[float], action: int, u_k: float = 1.0) -> float:
         """Psi (deg, signed) of one kick from n (2,)."""
-        return ex.rotation_width_deg(n, n + self.delta_n(n, action, u_k), action)
+        return geo.rotation_width_deg(n, n + self.delta_n(n, action, u_k), action)
+
+
+# --- loaded tables ------------------------------------------------------------------------------
+
+@dataclass
+class PrimitiveTable:
+    """A loaded primitive table: the discrete model, its grid and settle times."""
+
+    model: DiscreteSphereModel
+    grid: PrimitiveGrid
+    settle_ms: np.ndarray | None        # (n, n, m) or None
+    path: str
+
+    def __post_init__(self):
+        from scipy.interpolate import RegularGridInterpolator
+
+        self._settle = None
+        if self.settle_ms is not None:
+            s = np.where(np.isfinite(self.settle_ms), self.settle_ms, 1e3 * self.grid.window)
+            ax, u = self.model.axis, self.model.u_k
+            self._settle = (RegularGridInterpolator((ax, ax), s[:, :, 0]) if len(u) == 1 else
+                            RegularGridInterpolator((ax, ax, u), s))
+
+    def settle_s(self, n: Sequence[float], action: int, u_k: float) -> float:
+        """Settle time (s) of a kick: the table's, interpolated like dn; else its window."""
+        if self._settle is None:
+            return self.grid.window
+        lim = self.model.axis[-1]
+        q = np.clip(geo.rotate_normal(n, -action), -lim, lim)
+        u = float(np.clip(u_k, self.model.u_k[0], self.model.u_k[-1]))
+        val = float(self._settle(np.array([*q, u] if len(self.model.u_k) > 1 else q))[0])
+        return min(max(1e-3 * val, 0.0), self.grid.window)
+
+    def covers(self, n: Sequence[float], action: int) -> bool:
+        q = geo.rotate_normal(n, -action)
+        return bool(np.all(np.abs(q) <= self.model.axis[-1] + 1e-12))
+
+
+_TABLES: dict[tuple[str, float], PrimitiveTable] = {}
+
+
+def load_table(path: str | Path) -> PrimitiveTable:
+    """Load (once per process and file version) a primitive table written by build_primitives."""
+    path = Path(path).resolve()
+    key = (str(path), path.stat().st_mtime)
+    if key not in _TABLES:
+        m = DiscreteSphereModel.from_file(path)
+        g = dict(m.meta.get("grid", {}))
+        if "u_k" in g:
+            g["u_k"] = tuple(g["u_k"])
+        with np.load(path) as z:
+            settle = np.asarray(z["settle_ms"], float) if "settle_ms" in z.files else None
+        _TABLES[key] = PrimitiveTable(m, PrimitiveGrid(**g), settle, str(path))
+    return _TABLES[key]
+
+
+def default_table(p: SphereActuator, cache_dir: str | Path) -> PrimitiveTable:
+    """The default PrimitiveGrid table in ``cache_dir``, built on first use (~8 s CPU)."""
+    grid = PrimitiveGrid()
+    _, npz = cache_paths(cache_dir, cache_key(p, grid))
+    if not npz.exists():
+        out = build_primitives(p, grid, cache_dir, workers=2, progress=False)
+        if not out["complete"]:
+            raise RuntimeError(f"primitive table {npz} could not be built")
+    return load_table(npz)
 
 
 def plot_table(model: DiscreteSphereModel, out_dir: str | Path | None,
@@ -281,7 +352,7 @@ def plot_table(model: DiscreteSphereModel, out_dir: str | Path | None,
         d = np.array([[model.delta_n((x, y), a, u) for x in g] for y in g])
         xx, yy = np.meshgrid(g, g)
         ax.quiver(xx, yy, d[..., 0], d[..., 1], color=f"C{a}", angles="xy", scale_units="xy",
-                  scale=0.1, width=0.004, label=f"action {a} (sigma {ex.action_sigma_deg(a):.0f} deg)")
+                  scale=0.1, width=0.004, label=f"action {a} (sigma {geo.action_sigma_deg(a):.0f} deg)")
     ax.plot([g[0], g[-1]], [g[-1], g[0]], "k--", lw=0.6)
     ax.set_xlabel("x_sn")
     ax.set_ylabel("y_sn")
@@ -294,11 +365,11 @@ def plot_table(model: DiscreteSphereModel, out_dir: str | Path | None,
 def full_model_step(p: SphereActuator, n: Sequence[float], action: int, u_k: float,
                     grid: PrimitiveGrid = PrimitiveGrid(), offsets: dict | None = None) -> np.ndarray:
     """The normal (2,) after one kick of the full model from a resting sphere at n (2,), no table."""
-    v_off, beam = ex.offset_lookup(offsets, ex.rotate_normal(n, -action)) if offsets else (0.0, 0)
+    v_off, beam = ex.offset_lookup(offsets, geo.rotate_normal(n, -action)) if offsets else (0.0, 0)
     k = dataclasses.replace(grid.kick(u_k, v_off), offset_beam=beam, action=action)
     r = ex.run_kick(p, n, k, grid.window, presettle=grid.presettle)
     return np.asarray(r["n1"])
 
 
-__all__ = ["PrimitiveGrid", "DiscreteSphereModel", "build_primitives", "cache_key", "cache_paths",
-           "full_model_step", "plot_table", "N_ACTIONS"]
+__all__ = ["PrimitiveGrid", "DiscreteSphereModel", "PrimitiveTable", "build_primitives", "cache_key",
+           "cache_paths", "default_table", "full_model_step", "load_table", "plot_table", "N_ACTIONS"]
