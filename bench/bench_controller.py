@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kickcatch_ros.magnetic.controller import MagneticController, flat_currents
+from kickcatch_ros.magnetic.controller import MagneticController
+from kickcatch_ros.magnetic.flatness import flat_currents
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import load_actuator
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings

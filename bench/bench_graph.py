@@ -56,7 +56,7 @@ def in_process(lib: dict) -> dict:
         key = next(k for k in lib if _same(k[0], levels[here]) and _same(k[1], levels[goal]))
         traj = lib[key]
         t0, w0 = plant.t, time.perf_counter()
-        run_transition(plant, ctrl, traj, traj.meta.get("kick_voltage"), hold_after=0.02)
+        run_transition(plant, ctrl, traj, traj.kick, hold_after=0.02)
         wall += time.perf_counter() - w0
         sim += plant.t - t0
         here = goal

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from kickcatch_ros.magnetic import planner as pl  # noqa: E402
 from kickcatch_ros.magnetic.forces import load_forces  # noqa: E402
+from kickcatch_ros.magnetic.kick import Kick  # noqa: E402
 from kickcatch_ros.magnetic.model import ModelParams, equilibrium_state  # noqa: E402
 from kickcatch_ros.magnetic.params import load_actuator  # noqa: E402
 
@@ -43,8 +44,8 @@ def cases(act, forces):
     return {
         "2.51->5.07 mm": (dict(start=Z1, goal=Z2), dict(start=[z1 + 2e-5, 0.0, 0.0], goal=Z2,
                                                        nominal="poly")),
-        "rest->2.51 mm, 50 V kick": (dict(start="rest", goal=Z1, kick_voltage=50.0),
-                                     dict(start="rest", goal=Z1, kick_voltage=45.0)),
+        "rest->2.51 mm, 50 V kick": (dict(start="rest", goal=Z1, kick=Kick.volts(50.0)),
+                                     dict(start="rest", goal=Z1, kick=Kick.volts(45.0))),
     }
 
 

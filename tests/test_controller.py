@@ -7,7 +7,9 @@ import pytest
 from kickcatch_ros.magnetic.closed_loop import run_transition, simulate_continuous
 from kickcatch_ros.magnetic.controller import (
     TABLE4_POLES_I, TABLE4_POLES_Z, ControllerSettings, MagneticController, ReferenceSampler,
-    continuous_design, discrete_design, distribute, flat_currents, model_acceleration)
+    continuous_design, discrete_design)
+from kickcatch_ros.magnetic.flatness import distribute, flat_currents, model_acceleration
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick
 from kickcatch_ros.magnetic.model import ModelParams
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
 from kickcatch_ros.magnetic.stepper import MagneticStepper
@@ -224,7 +226,7 @@ def test_kick_then_catch_with_the_real_time_delay(setup1, forces1):
     ddz0 = model_acceleration(z0, dz0, np.zeros(2), forces1, setup1)
     traj = quintic(setup1, forces1, z0, Z_LOW, 0.04, dz0, ddz0)
     ctl = MagneticController(setup1, forces1, T, command_delay=1)
-    res = run_transition(plant, ctl, traj, kick_voltage=volts, t_max=0.5, hold_after=0.1)
+    res = run_transition(plant, ctl, traj, Kick.volts(volts), t_max=0.5, hold_after=0.1)
     assert plant.stats.kicks_accepted == 1 and plant.kick.t_start == pytest.approx(T)
     assert res.settled and res.coils_off
     assert np.max(np.abs(res.z_true[res.mode == "rest"] - Z_LOW)) < 10e-6
@@ -237,7 +239,7 @@ def _lossy_move(setup1, forces1, lost):
     plant = make_plant(setup1, forces1, initial_state="equilibrium0")
     traj = quintic(setup1, forces1, plant.x[0], Z_HIGH, 0.04)
     ctl = MagneticController(setup1, forces1, T, command_delay=1)
-    ctl.start(traj, None)
+    ctl.start(traj, NO_KICK)
     held, est, track = np.zeros(2), [], []
     for k in range(300):
         m = plant.measure()
@@ -290,7 +292,7 @@ def test_kick_then_catch_from_the_piezo(setup1, forces1):
         out = ctl.step(m.t, m.position, m.currents)
         assert out.mode == "rest" and out.kick is None and np.all(out.u_coil == 0.0)
         plant.advance()
-    res = run_transition(plant, ctl, traj, kick_voltage=volts, t_max=0.5, hold_after=0.1)
+    res = run_transition(plant, ctl, traj, Kick.volts(volts), t_max=0.5, hold_after=0.1)
     assert list(res.mode[:3]) == ["kick", "kick", "track"] and np.all(res.u[:2] == 0.0)
     assert plant.stats.kicks_accepted == 1 and plant.kick.t_start == pytest.approx(res.t[0])
     assert res.settled and res.coils_off

@@ -22,6 +22,7 @@ from _controller_reference import MagneticController as ReferenceController
 from test_controller import NOISE_OFF, T, Z_HIGH, Z_LOW, make_plant, quintic
 
 from kickcatch_ros.magnetic.controller import MagneticController, model_acceleration
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick
 
 RTOL, ATOL = 1e-9, 1e-12
 STRICT = ("u_coil", "z_hat", "dz_hat")   # the rest: 1e-9 of the largest value seen so far
@@ -46,9 +47,9 @@ class Pair:
         self.steps = self.invalid = self.missed_samples = 0
         self.saturated = False
 
-    def start(self, traj, kick_voltage=None) -> None:
-        self.ref.start(traj, kick_voltage)
-        self.new.start(traj, kick_voltage)
+    def start(self, traj, kick: Kick = NO_KICK) -> None:
+        self.ref.start(traj, kick.voltage)   # the frozen reference takes V or None
+        self.new.start(traj, kick)
 
     def step(self, t, position, currents):
         a = self.ref.step(t, position, currents)
@@ -181,7 +182,7 @@ def kick_from_rest(setup1, forces1, delay):
     plant = make_plant(setup1, forces1)      # on the piezo; noise and kick scatter on
     pair = Pair(setup1, forces1, delay)
     drive(pair, plant, 6)
-    pair.start(traj, kick_voltage=volts)
+    pair.start(traj, Kick.volts(volts))
     return drive(pair, plant, 800)
 
 

@@ -29,6 +29,7 @@ from test_controller import quintic
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.launch import Graph, node_args
 from kickcatch_ros.magnetic.equilibria import find_equilibria
+from kickcatch_ros.magnetic.kick import NO_KICK
 from kickcatch_ros.magnetic.planner import PlanResult, save_library
 
 pytestmark = pytest.mark.ros
@@ -74,8 +75,8 @@ def library_0_to_1(tmp_path_factory, setup1, forces1):
     stable = find_equilibria(setup1, forces1).stable_m
     traj = quintic(setup1, forces1, stable[0], stable[1], 0.04)
     lib = tmp_path_factory.mktemp("lib") / "library.npz"
-    save_library(lib, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0, None,
-                                                           0.0, 0.0, 0)}, "setup1")
+    save_library(lib, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0,
+                                                           NO_KICK, 0.0, 0.0, 0)}, "setup1")
     return lib, stable
 
 

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from kickcatch_ros.magnetic import planner as pl
+from kickcatch_ros.magnetic.flatness import flat_currents
+from kickcatch_ros.magnetic.kick import OPTIMISE_KICK, Kick
 from kickcatch_ros.magnetic.model import ModelParams, equilibrium_state, rest_state
 from kickcatch_ros.magnetic.trajectory import Trajectory
 
@@ -57,7 +59,7 @@ def assert_currents_ok(tr: Trajectory, act, forces) -> None:
     i_max = act.coil_u_max / act.coil_R
     assert np.max(np.abs(tr.i_pred)) <= i_max * (1 + pl.CURRENT_CHECK_TOL)
     xi = np.c_[tr.z, tr.dz, tr.ddz]
-    np.testing.assert_allclose(tr.i_pred, pl.flat_currents_np(xi, forces, act), atol=1e-12)
+    np.testing.assert_allclose(tr.i_pred, flat_currents(xi, forces, act), atol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +103,7 @@ def test_optimised_beats_time_optimal_polynomial(up, baseline_up):
 
 def test_kick_transition_starts_at_simulated_post_kick_state(model, levels):
     act, forces = model
-    res = pl.plan(act, forces, "rest", Z1, kick_voltage=20.0, n_sigma=2, **FAST)
+    res = pl.plan(act, forces, "rest", Z1, kick=Kick.volts(20.0), n_sigma=2, **FAST)
     assert res.success, res.status
     tr = res.trajectory
     x = pl.post_kick_state(act, forces, 20.0)
@@ -128,9 +130,9 @@ def test_kick_table_matches_simulation(model):
 
 def test_kick_voltage_optimised(model, levels):
     act, forces = model
-    res = pl.plan(act, forces, "rest", Z1, kick_voltage="optimise", n_sigma=2, **FAST)
+    res = pl.plan(act, forces, "rest", Z1, kick=OPTIMISE_KICK, n_sigma=2, **FAST)
     assert res.success, res.status
-    U = res.kick_voltage
+    U = res.kick.voltage
     assert pl.KICK_U_MIN <= U <= act.piezo_U_max
     assert res.info["kick_optimised"] and res.info["U_opt_table"] == U
     # polished on the exactly simulated state, so the cost hardly moves
@@ -192,7 +194,7 @@ def test_warm_start_from_previous_solution(model, up):
 def test_library_round_trip(model, tmp_path):
     act, forces = model
     path = tmp_path / "lib.npz"
-    built = pl.build_library("setup1", path, n_sigma=2, progress=False, kick_voltage=30.0,
+    built = pl.build_library("setup1", path, n_sigma=2, progress=False, kick=Kick.volts(30.0),
                              act=act, forces=forces, **FAST)
     assert all(r.success for r in built.values()), {k: r.status for k, r in built.items()}
     lib = pl.load_library(path)

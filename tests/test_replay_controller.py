@@ -23,6 +23,7 @@ from test_controller import quintic  # noqa: E402
 from kickcatch_ros.bag import Bag  # noqa: E402
 from kickcatch_ros.launch import Graph  # noqa: E402
 from kickcatch_ros.magnetic.equilibria import find_equilibria  # noqa: E402
+from kickcatch_ros.magnetic.kick import NO_KICK  # noqa: E402
 from kickcatch_ros.magnetic.planner import PlanResult, save_library  # noqa: E402
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
 from kickcatch_ros.ros.controller_node import GOAL_QOS  # noqa: E402
@@ -38,7 +39,7 @@ def library(tmp_path_factory, setup1, forces1):
     traj = quintic(setup1, forces1, stable[0], stable[1], 0.04)
     path = tmp_path_factory.mktemp("lib") / "library.npz"
     save_library(path, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0,
-                                                           None, 0.0, 0.0, 0)}, "setup1")
+                                                           NO_KICK, 0.0, 0.0, 0)}, "setup1")
     return path
 
 
@@ -114,7 +115,7 @@ def test_replayed_sensors_and_goal_reproduce_the_flatness_controllers_commands(
     finally:
         spin.stop()
         sink.destroy_node()
-    from kickcatch_ros.ros.replayer_node import header_stamp_ns
+    from kickcatch_ros.ros.topics import header_stamp_ns
     replayed = {}
     for data in got[COIL]:
         replayed.setdefault(header_stamp_ns(data), data)

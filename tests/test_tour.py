@@ -3,6 +3,7 @@ import pytest
 
 from kickcatch_ros.magnetic.closed_loop import run_transition
 from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController
+from kickcatch_ros.magnetic.kick import NO_KICK, OPTIMISE_KICK
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
 from kickcatch_ros.magnetic.planner import plan
 from kickcatch_ros.settings import PARAMS_DIR, load_params
@@ -17,11 +18,12 @@ def test_tour_with_noise_succeeds_and_the_coils_are_off_at_rest(setup1, forces1)
     ctrl = MagneticController(setup1, forces1, plant.dt, ControllerSettings.from_flat(
         load_params([PARAMS_DIR / "magnetic_controller.yaml"], "magnetic_controller")))
     low, high = plant.stable_equilibria()
-    tour = [("rest", low, "optimise"), (low, high, None), (high, low, None), (low, "rest", None)]
+    tour = [("rest", low, OPTIMISE_KICK), (low, high, NO_KICK), (high, low, NO_KICK),
+            (low, "rest", NO_KICK)]
     for start, goal, kick in tour:
-        res = plan(setup1, forces1, start, goal, kick_voltage=kick, n_sigma=4)
+        res = plan(setup1, forces1, start, goal, kick=kick, n_sigma=4)
         assert res.success, (start, goal, res.status)
-        r = run_transition(plant, ctrl, res.trajectory, res.kick_voltage, t_max=1.0,
+        r = run_transition(plant, ctrl, res.trajectory, res.kick, t_max=1.0,
                            hold_after=0.05)
         goal_z = 0.0 if goal == "rest" else goal
         assert r.settled and r.coils_off, (start, goal)

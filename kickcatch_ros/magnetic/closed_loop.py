@@ -14,6 +14,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from kickcatch_ros.magnetic.controller import MagneticController, continuous_design
+from kickcatch_ros.magnetic.flatness import acceleration
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick
 from kickcatch_ros.magnetic.model import ModelParams, rhs
 
 
@@ -60,18 +62,21 @@ class TransitionResult:
             ("max_track_error_m", self.max_track_error))}
 
 
-def run_transition(plant, controller: MagneticController, trajectory, kick_voltage=None,
+def run_transition(plant, controller: MagneticController, trajectory, kick: Kick = NO_KICK,
                    t_max: float = 1.0, hold_after: float = 0.2,
                    plant_delay: int | None = None) -> TransitionResult:
     """Run one transition from the plant's present state until ``hold_after`` s after
     the controller switched the coils off, or for at most ``t_max`` s of plant time.
+
+    ``kick``: NO_KICK or ``Kick.volts(U_p)`` (a :class:`Kick`), fired by the controller at
+    the start.
 
     The plant applies each command ``plant_delay`` samples late (default: the
     controller's ``command_delay``; 1 is the contract's real-time model); a kick
     keeps its start time.
     """
     n = controller.n
-    controller.start(trajectory, kick_voltage)
+    controller.start(trajectory, kick)
     t0 = plant.t
     rows, t_off = [], None
     delay = controller.command_delay if plant_delay is None else plant_delay
@@ -136,7 +141,7 @@ class ContinuousLaw:
         a, f, n = self.p.act, self.p.forces, self.p.n
         z, dz, i = x[0], x[1], x[2:2 + n]
         fem, dfem = f.f_em(z), f.df_em(z)
-        ddz = (f.F_pm(z) + fem @ i - a.c_f * dz) / a.pm_mass - a.g
+        ddz = acceleration(f.F_pm(z), fem @ i, dz, a)
         xi_ref, v_ff = self.traj.at(t)
         v = v_ff + self.d.K_z @ (xi_ref - np.array([z, dz, ddz]))
         num = (a.pm_mass * v + a.c_f * ddz - (f.dF_pm(z) + i @ dfem) * dz + fem @ self.M @ i)

@@ -5,10 +5,11 @@ flat state xi = [z, z', z''] (m, m/s, m/s^2), virtual input v = z''' (m/s^3).
 
 Structure (Figure 2 of the paper)
 ---------------------------------
-* Current distribution, eqs. (21)-(24): i = r f_em(z), r = F_em / |f_em|^2, the
-  minimum-norm currents giving the force F_em (:func:`distribute`).
-* Flatness inverse (eq. 7 without contact): F_em = m (z'' + g) + c_f z' - F_pm(z),
-  then eq. (23) (:func:`flat_currents`, vectorised; the planner's i_pred).
+* Flatness inverse and current distribution, eqs. (7), (21)-(24): F_em = m (z'' + g) +
+  c_f z' - F_pm(z), i = r f_em(z), r = F_em / |f_em|^2, the minimum-norm currents giving
+  the force F_em; defined once in :mod:`kickcatch_ros.magnetic.flatness` (``flat_currents``,
+  the planner's i_pred). Discrete eq. (26) below applies its ``flat_force`` to sample-mean
+  forces, written out in the compiled kernel (``tests/test_flatness.py`` compares them).
 * Inner current loop, eqs. (17)-(19): u = -K_i i + S_i w.
 * Feedback linearisation, eqs. (20), (25), (26), and the outer law (27):
   v = z_ref''' + K_z (xi_ref - xi).
@@ -142,10 +143,11 @@ from scipy.linalg import expm
 from scipy.signal import place_poles
 
 from kickcatch_ros.magnetic import controller_kernels as kernels
+from kickcatch_ros.magnetic.flatness import model_acceleration
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick, require_kick
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.settings import ParamSpec, validated
 
-_TINY = 1e-30
 _F64 = np.dtype(np.float64)
 
 TABLE4_POLES_I = (-400 + 100j, -400 - 100j)       # 1/s, p_i of Table 4
@@ -153,42 +155,6 @@ TABLE4_POLES_Z = (-200 + 100j, -200 - 100j, -150 + 0j)  # 1/s, p_z of Table 4
 MODES = ("rest", "kick", "track", "settle")
 MAX_COMMAND_DELAY = 4   # samples between a measurement and the application of its command
 FLOOR_SPEED = 0.01  # m/s, below this an estimate at the piezo counts as resting on it
-
-
-# ------------------------------------------------------------------ flatness
-def distribute(F_em, z, forces) -> np.ndarray:
-    """Minimum-norm currents of eqs. (21)-(24), A.
-
-    ``F_em`` (N) and ``z`` (m) scalars -> (n,); arrays of shape (N,) -> (N, n).
-    """
-    f = np.asarray(forces.f_em(z), dtype=float)
-    r = np.asarray(F_em, dtype=float) / np.maximum(np.sum(f * f, axis=0), _TINY)
-    i = r * f
-    return i if i.ndim == 1 else i.T
-
-
-def flat_force(xi, forces, act: MagneticActuator):
-    """Coil force F_em (N) giving z'' at (z, z') by eq. (7) without contact; xi (3,) or (N, 3)."""
-    xi = np.asarray(xi, dtype=float)
-    z, dz, ddz = xi[..., 0], xi[..., 1], xi[..., 2]
-    zf = float(z) if xi.ndim == 1 else z
-    return act.pm_mass * (ddz + act.g) + act.c_f * dz - forces.F_pm(zf)
-
-
-def flat_currents(xi, forces, act: MagneticActuator) -> np.ndarray:
-    """Flatness inverse: currents (A) realising xi = [z, z', z''].
-
-    ``xi`` (3,) -> (n,); (N, 3) -> (N, n).
-    """
-    xi = np.asarray(xi, dtype=float)
-    z = float(xi[0]) if xi.ndim == 1 else xi[:, 0]
-    return distribute(flat_force(xi, forces, act), z, forces)
-
-
-def model_acceleration(z: float, dz: float, i, forces, act: MagneticActuator) -> float:
-    """z'' of eq. (7) without contact, m/s^2, for currents ``i`` (n,) A."""
-    return ((forces.F_pm(z) + float(np.dot(forces.f_em(z), i)) - act.c_f * dz) / act.pm_mass
-            - act.g)
 
 
 # -------------------------------------------------------------- continuous design
@@ -653,13 +619,16 @@ class MagneticController:
         self.settled = False
         self.settle_timed_out = False
 
-    def start(self, trajectory, kick_voltage: float | None = None) -> None:
-        """Begin a transition at the next :meth:`step`: optional kick (V), then ``trajectory``."""
-        if kick_voltage is not None and not (math.isfinite(kick_voltage) and kick_voltage > 0):
-            raise ValueError(f"kick voltage must be finite and positive, got {kick_voltage}")
+    def start(self, trajectory, kick: Kick = NO_KICK) -> None:
+        """Begin a transition at the next :meth:`step`: the kick (a :class:`Kick`, none or
+        volts), then ``trajectory``."""
+        kick = require_kick(kick)
+        if kick.is_optimise:
+            raise ValueError("the controller fires a kick of known voltage (or none), "
+                             "not one still to be optimised: plan it first")
         if np.shape(trajectory.i_pred)[1] != self.n:
             raise ValueError("trajectory currents do not match the number of coils")
-        self._pending = (trajectory, kick_voltage, ReferenceSampler(trajectory))
+        self._pending = (trajectory, kick, ReferenceSampler(trajectory))
 
     def abort(self) -> None:
         """Coils off now (mode 'rest'), forget the transition."""
@@ -674,13 +643,13 @@ class MagneticController:
     def _advance_mode(self, t: float) -> KickRequest | None:
         kick = None
         if self._pending is not None:
-            self._traj, volts, self._ref = self._pending
+            self._traj, planned, self._ref = self._pending
             self._T_f = self._traj.T_f   # s, read once (a numpy property)
             self._pending = None
             self._reset_sequence()
-            if volts is not None:
+            if planned.is_volts:
                 self.mode, self._t_kick = "kick", t
-                kick = KickRequest(float(volts), t)
+                kick = KickRequest(planned.voltage, t)
                 self.observer.reset_bias(0.0)
             else:
                 self.mode, self._t0 = "track", t

@@ -3,6 +3,10 @@
 :class:`~kickcatch_ros.magnetic.controller.MagneticController` keeps the design, the
 sequencer and the state and calls these kernels for the arithmetic of each sample;
 the model and the laws are explained in :mod:`kickcatch_ros.magnetic.controller`.
+The flatness formulas inside them, eq. (7) solved for the coil force (F_des in
+:func:`voltages`) and eq. (7) itself (the model acceleration in :func:`hold_prediction`),
+are those of :mod:`kickcatch_ros.magnetic.flatness` (``flat_force``, ``acceleration``),
+written out here in the same order; ``tests/test_flatness.py`` checks that they agree.
 Each function names the controller method or equation it implements and repeats
 its operations in the same order, as plain float loops over the n coils. Only sums
 of products (matrix-vector and matrix products) may round differently, as numpy's
@@ -63,7 +67,7 @@ COL_F, COL_DF, COL_F_EM = 0, 1, 2
 # rows of the work array of hold_prediction / control: (n,) vectors
 W_F0, W_FM, W_F1, W_FBAR, W_G, W_H, W_W, W_IBAR, W_DF = range(9)
 
-TINY = 1e-30   # floor of the denominator of r (controller._TINY)
+TINY = 1e-30   # floor of the denominator of r (the value of flatness.TINY)
 
 
 def observer_constants(dt: float, q_bias: float, floor_top: float, z_floor: float,

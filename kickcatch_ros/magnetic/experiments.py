@@ -51,6 +51,7 @@ from kickcatch_ros.magnetic import planner as pl
 from kickcatch_ros.magnetic.closed_loop import TransitionResult, run_transition
 from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController
 from kickcatch_ros.magnetic.forces import MagneticForces, load_forces
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick
 from kickcatch_ros.magnetic.params import MagneticActuator, load_actuator
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
 from kickcatch_ros.settings import PARAMS_DIR, load_params
@@ -141,21 +142,21 @@ def _better(a: pl.PlanResult | None, b: pl.PlanResult | None) -> bool:
     return a is None or not a.success or b.cost < a.cost - 1e-12
 
 
-def best_plan(ctx: Context, start: Label, goal: Label, *, kick_voltage: float | None = None,
+def best_plan(ctx: Context, start: Label, goal: Label, *, kick: Kick = NO_KICK,
               n_sigma: int = 4, nominal: str = "auto", t_guesses: Sequence[float] = T_GUESSES,
               ) -> tuple[pl.PlanResult, str, float]:
     """(best plan, its source, wall s) over the cold starts and the ``t_guesses`` (s).
 
-    A ValueError of the planner (e.g. a kick below its table) becomes a failed
-    PlanResult with status ``refused: ...``.
+    ``kick`` a :class:`Kick`. A ValueError of the planner (e.g. a kick below its table)
+    becomes a failed PlanResult with status ``refused: ...``.
     """
     t0 = time.perf_counter()
-    kw = dict(ctx.planner_kw, kick_voltage=kick_voltage, n_sigma=n_sigma, nominal=nominal)
     try:
+        kw = dict(ctx.planner_kw, kick=kick, n_sigma=n_sigma, nominal=nominal)
         best, source = pl.plan(ctx.act, ctx.forces, start, goal, **kw), "cold"
     except ValueError as exc:
-        fail = pl.PlanResult(False, f"refused: {exc}", None, math.nan, math.nan, kick_voltage,
-                             0.0, 0.0, 0, n_sigma=n_sigma)
+        fail = pl.PlanResult(False, f"refused: {exc}", None, math.nan, math.nan,
+                             kick, 0.0, 0.0, 0, n_sigma=n_sigma)
         return fail, "refused", time.perf_counter() - t0
     for T in t_guesses:
         res = pl.plan(ctx.act, ctx.forces, start, goal, x0=_guess(T, n_sigma), **kw)
@@ -165,13 +166,13 @@ def best_plan(ctx: Context, start: Label, goal: Label, *, kick_voltage: float | 
 
 
 def _from_neighbour(ctx: Context, start, goal, current: pl.PlanResult, neighbour: pl.PlanResult,
-                    *, kick_voltage, n_sigma, nominal="auto"):
+                    *, kick: Kick, n_sigma, nominal="auto"):
     """One IPOPT run from a neighbouring solution; the result if better than ``current``."""
     if not neighbour.success:
         return None
     x0 = (np.asarray(neighbour.x_opt, dtype=float) if neighbour.n_sigma == n_sigma
           and neighbour.x_opt is not None else _guess(neighbour.T_f, n_sigma))
-    kw = dict(ctx.planner_kw, kick_voltage=kick_voltage, n_sigma=n_sigma, nominal=nominal)
+    kw = dict(ctx.planner_kw, kick=kick, n_sigma=n_sigma, nominal=nominal)
     res = pl.plan(ctx.act, ctx.forces, start, goal, x0=x0, **kw)
     return res if _better(current, res) else None
 
@@ -189,10 +190,11 @@ def _continuation(ctx, plans: list, sources: list, labels: list, make_args: Call
 
 
 # ============================================================== execution
-def execute(ctx: Context, start: Label, traj, kick_voltage: float | None = None,
+def execute(ctx: Context, start: Label, traj, kick: Kick = NO_KICK,
             hold_after: float = HOLD_AFTER_S, plant_overrides: dict | None = None
             ) -> tuple[TransitionResult, MagneticPlant]:
-    """Run ``traj`` (and the kick) through a fresh plant and controller.
+    """Run ``traj`` (and the ``kick``, NO_KICK or ``Kick.volts``) through a fresh plant and
+    controller.
 
     The controller first observes the plant at rest for PRE_ROLL samples (as in the
     graph, where it sees sensor data before the first goal). Result times start at the
@@ -206,8 +208,7 @@ def execute(ctx: Context, start: Label, traj, kick_voltage: float | None = None,
         plant.advance()
     s = ctl.settings
     t_max = s.t_kick + traj.T_f + s.settle_timeout + hold_after + 0.05
-    res = run_transition(plant, ctl, traj, kick_voltage=kick_voltage, t_max=t_max,
-                         hold_after=hold_after)
+    res = run_transition(plant, ctl, traj, kick, t_max=t_max, hold_after=hold_after)
     return res, plant
 
 
@@ -313,12 +314,11 @@ def kick_sweep(ctx: Context, targets: Sequence[float] | None = None,
            "seed": int(ctx.plant_flat["seed"]), "targets": [], "paper": PAPER, "plots": []}
     series = {}
     for z in targets:
-        kicks = [None if v <= 0 else v for v in volts]
+        kicks = [NO_KICK if v <= 0 else Kick.volts(v) for v in volts]
         plans, sources, walls = [], [], []
         for v, k in zip(volts, kicks):
             ctx.progress(f"kick-sweep {z * 1e3:.3f} mm: plan {v:g} V")
-            p, s, w = best_plan(ctx, pl.REST, z, kick_voltage=k, n_sigma=n_sigma,
-                                t_guesses=t_guesses)
+            p, s, w = best_plan(ctx, pl.REST, z, kick=k, n_sigma=n_sigma, t_guesses=t_guesses)
             plans.append(p), sources.append(s), walls.append(w)
         if continuation and len(volts) > 1:
             ctx.progress(f"kick-sweep {z * 1e3:.3f} mm: continuation over the voltages")
@@ -327,8 +327,7 @@ def kick_sweep(ctx: Context, targets: Sequence[float] | None = None,
             idx = [k for k in range(len(volts)) if not refused[k]]
             sub_p, sub_s = [plans[k] for k in idx], [sources[k] for k in idx]
             _continuation(ctx, sub_p, sub_s, [f"{volts[k]:g} V" for k in idx],
-                          lambda j: (pl.REST, z, {"kick_voltage": kicks[idx[j]],
-                                                  "n_sigma": n_sigma}))
+                          lambda j: (pl.REST, z, {"kick": kicks[idx[j]], "n_sigma": n_sigma}))
             for j, k in enumerate(idx):
                 plans[k], sources[k] = sub_p[j], sub_s[j]
             out.setdefault("continuation_wall_s", 0.0)
@@ -339,7 +338,7 @@ def kick_sweep(ctx: Context, targets: Sequence[float] | None = None,
             if p.success:
                 ctx.progress(f"kick-sweep {z * 1e3:.3f} mm: run {v:g} V")
                 res, plant = execute(ctx, pl.REST, p.trajectory, k, hold_after)
-            row = {"kick_voltage_v": v, **_plan_row(p, s, w, t_kick if k else 0.0),
+            row = {"kick_voltage_v": v, **_plan_row(p, s, w, t_kick if k.is_volts else 0.0),
                    **_exec_row(res, plant, tolerance, p.success)}
             rows.append(row)
             runs.append((v, p, res))
@@ -419,7 +418,9 @@ def kick_mismatch(ctx: Context, target: float | None = None, planned_voltage: fl
                   out_dir: str | Path | None = "out/experiments") -> dict:
     """Fig. 8: plan rest -> ``target`` for ``planned_voltage``; fire each ``applied`` voltage.
 
-    The controller follows the same plan every time. ``target`` m (default: the highest
+    The controller follows the same plan every time. ``planned_voltage`` and ``applied`` are
+    kick voltages > 0 V (``Kick.volts``; ValueError before any planning otherwise; the
+    CLI refuses them at its options). ``target`` m (default: the highest
     stable equilibrium); ``kick_scatter`` overrides the plant's relative kick scatter (default
     0, so that the applied voltage is the only mismatch; None keeps the plant's 2 %).
     Returns ``{"experiment": "kick-mismatch", "setup", "target_m", "planned_voltage_v",
@@ -437,13 +438,16 @@ def kick_mismatch(ctx: Context, target: float | None = None, planned_voltage: fl
     the kick onset).
     """
     t_start = time.perf_counter()
+    planned = Kick.volts(planned_voltage)
+    fired = {v: Kick.volts(v) for v in sorted({float(u) for u in applied} | {planned.voltage})}
     z = ctx.stable[-1] if target is None else ctx.level(target)
     t_kick = ctx.controller_settings.t_kick
     tol = ctx.controller_settings.settle_pos_tol
     over = {} if kick_scatter is None else {"kick.scatter_rel": float(kick_scatter)}
     ctx.progress(f"kick-mismatch: plan {planned_voltage:g} V to {z * 1e3:.3f} mm")
-    p, src, wall = best_plan(ctx, pl.REST, z, kick_voltage=float(planned_voltage),
-                             n_sigma=n_sigma, t_guesses=t_guesses)
+    # the planner refuses a kick below its table (best_plan: a failed plan, "refused")
+    p, src, wall = best_plan(ctx, pl.REST, z, kick=planned, n_sigma=n_sigma,
+                             t_guesses=t_guesses)
     out = {"experiment": "kick-mismatch", "setup": ctx.setup, "target_m": _label(z),
            "planned_voltage_v": float(planned_voltage),
            "kick_scatter_rel": float(over.get("kick.scatter_rel",
@@ -456,9 +460,9 @@ def kick_mismatch(ctx: Context, target: float | None = None, planned_voltage: fl
         return out
     traj = p.trajectory
     results = []
-    for v in sorted({float(u) for u in applied} | {float(planned_voltage)}):
+    for v, kick in fired.items():
         ctx.progress(f"kick-mismatch: run {v:g} V")
-        res, plant = execute(ctx, pl.REST, traj, v, hold_after, over)
+        res, plant = execute(ctx, pl.REST, traj, kick, hold_after, over)
         results.append((v, res))
         out["runs"].append(_mismatch_row(v, res, plant, traj, t_kick, tol, series_step))
     out["all_converged"] = all(r["converged"] for r in out["runs"])
@@ -591,7 +595,7 @@ def sigma_sweep(ctx: Context, n_sigmas: Sequence[int] = (1, 2, 4, 10, 20), *,
             pp = [list(plans[(j, s)]) for s, _ in sig]
             ps, ss = [x[0] for x in pp], [x[1] for x in pp]
             _continuation(ctx, ps, ss, [f"s = {s}" for s, _ in sig],
-                          lambda k: (a, b, {"kick_voltage": None, "n_sigma": sig[k][0]}))
+                          lambda k: (a, b, {"kick": NO_KICK, "n_sigma": sig[k][0]}))
             for k, (s, _) in enumerate(sig):
                 plans[(j, s)] = (ps[k], ss[k], plans[(j, s)][2])
     entries, trajs = {}, {}
@@ -602,7 +606,7 @@ def sigma_sweep(ctx: Context, n_sigmas: Sequence[int] = (1, 2, 4, 10, 20), *,
             res = None
             if run and p.success:
                 ctx.progress(f"sigma-sweep {_label(a)} -> {_label(b)}: run s = {s}")
-                res, _ = execute(ctx, a, p.trajectory, None, hold_after)
+                res, _ = execute(ctx, a, p.trajectory, NO_KICK, hold_after)
             row = {"start": _label(a), "goal": _label(b), **_plan_row(p, src, wall, 0.0)}
             if run:
                 row.update(_exec_row(res, None, tolerance, p.success))

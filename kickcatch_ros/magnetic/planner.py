@@ -5,7 +5,9 @@ transition time T_f, the free parameters sigma and (optionally) the kick voltage
 U_p, subject to the triple integrator xi' = [z', z'', v] (eq. 25) from xi_0 to
 xi_f. The currents are the minimum-norm flat currents of eqs. (21)-(24),
 i = r f_em(z), r = F_em / |f_em|^2, F_em = m z'' + c_f z' + m g - F_pm(z), with the
-RBF networks of eq. (37) for F_pm and f_em inside CasADi; IPOPT solves it.
+RBF networks of eq. (37) for F_pm and f_em inside CasADi; IPOPT solves it. The formula
+is :mod:`kickcatch_ros.magnetic.flatness` (``flat_currents_casadi`` in the NLP,
+``flat_currents`` with the spline force model for the returned i_pred).
 
 Formulation decisions (where the paper leaves room):
 
@@ -52,7 +54,8 @@ Formulation decisions (where the paper leaves room):
   with :class:`~kickcatch_ros.magnetic.stepper.MagneticStepper`, coil voltages
   zero, from :func:`~kickcatch_ros.magnetic.model.rest_state`; xi_0 = T(x) of
   eq. (20) (z'' from eq. 7 without the contact force, the mass has left the
-  piezo). ``kick_voltage="optimise"`` (beyond the paper) makes U_p a decision
+  piezo). The kick is a :class:`~kickcatch_ros.magnetic.kick.Kick`: none, a fixed U_p, or
+  ``OPTIMISE_KICK`` (beyond the paper), which makes U_p a decision
   variable: xi_0(U_p) is a CasADi bspline over a table of simulated kicks on
   [KICK_U_MIN, U_max]; the optimum is then re-simulated exactly and polished by
   a second solve with U_p fixed, so a returned trajectory always starts at a
@@ -92,17 +95,14 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from kickcatch_ros.magnetic.equilibria import find_equilibria, position_key
+from kickcatch_ros.magnetic.flatness import flat_currents, flat_currents_casadi, model_acceleration
 from kickcatch_ros.magnetic.forces import MagneticForces, load_forces
+from kickcatch_ros.magnetic.kick import NO_KICK, OPTIMISE_KICK, Kick, require_kick
 from kickcatch_ros.magnetic.model import ModelParams, equilibrium_state, rest_state
 from kickcatch_ros.magnetic.params import MagneticActuator, load_actuator
 from kickcatch_ros.magnetic.piezo import KickWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper
 from kickcatch_ros.magnetic.trajectory import Trajectory
-
-try:  # the controller module owns eqs. (21)-(24); fall back to the same formula here
-    from kickcatch_ros.magnetic.controller import flat_currents as _controller_flat_currents
-except ImportError:  # pragma: no cover - depends on the other module being present
-    _controller_flat_currents = None
 
 REST = "rest"
 T_KICK = 1.0e-3          # s, Table 4
@@ -134,36 +134,6 @@ def paper_lambda(v0):
     return [b + LAMBDA_SLOPE * v0 for b in LAMBDA_BASE]
 
 
-# ============================================================== currents (eqs. 21-24)
-
-def flat_currents_np(xi, forces: MagneticForces, act: MagneticActuator, cf_sign: float = 1.0):
-    """Minimum-norm currents of eqs. (21)-(24) in A, shape (N, n), for xi (N, 3) = [z, z', z''].
-
-    ``cf_sign`` = -1 gives the currents of the time-mirrored motion.
-    """
-    xi = np.atleast_2d(np.asarray(xi, dtype=float))
-    z, dz, ddz = xi.T
-    f = np.atleast_2d(forces.f_em(z))  # (n, N)
-    F = act.pm_mass * (ddz + act.g) + cf_sign * act.c_f * dz - forces.F_pm(z)
-    return (F / np.sum(f * f, axis=0) * f).T
-
-
-def flat_currents(xi, forces: MagneticForces, act: MagneticActuator) -> np.ndarray:
-    """Currents (N, n) A of xi (N, 3): the controller's function if present, else the same."""
-    if _controller_flat_currents is not None:
-        return np.asarray(_controller_flat_currents(np.atleast_2d(xi), forces, act), dtype=float)
-    return flat_currents_np(xi, forces, act)
-
-
-def _flat_currents_ca(z, dz, ddz, cf_sign, act: MagneticActuator, rbf):
-    """CasADi currents (n,) at one sample from the RBF fits of eq. (37)."""
-    import casadi as ca
-
-    f = rbf.f_em_casadi(z)
-    F = act.pm_mass * (ddz + act.g) + cf_sign * act.c_f * dz - rbf.F_pm.casadi(z)
-    return F / ca.dot(f, f) * f
-
-
 # ============================================================== kick (Section 2.2.1)
 
 def _model(act: MagneticActuator, forces: MagneticForces) -> ModelParams:
@@ -192,8 +162,7 @@ def flat_state(x: np.ndarray, act: MagneticActuator, forces: MagneticForces) -> 
     """T(x) of eq. (20): xi = [z, z', z''] (3,), z'' from eq. (7) without contact forces."""
     n = act.n_coils
     z, dz, i = float(x[0]), float(x[1]), np.asarray(x[2:2 + n], dtype=float)
-    F = forces.F_pm(z) + float(i @ forces.f_em(z)) - act.c_f * dz
-    return np.array([z, dz, F / act.pm_mass - act.g])
+    return np.array([z, dz, model_acceleration(z, dz, i, forces, act)])
 
 
 @dataclass(frozen=True)
@@ -317,7 +286,7 @@ def _currents_function(act: MagneticActuator, forces: MagneticForces):
     key = ("cur", act, id(forces))
     if key not in _FUNCS:
         z, dz, ddz, s = (ca.SX.sym(n) for n in ("z", "dz", "ddz", "cf_sign"))
-        i = _flat_currents_ca(z, dz, ddz, s, act, forces.rbf())
+        i = flat_currents_casadi(z, dz, ddz, forces.rbf(), act, cf_sign=s)
         _FUNCS[key] = ca.Function("flat_currents", [z, dz, ddz, s], [i])
     return _FUNCS[key]
 
@@ -514,12 +483,13 @@ class PlanResult:
 
     ``trajectory`` is None unless ``success``. ``T_f`` (s) and ``cost`` (J of eq. 28, in s
     with the default weights) are those of the returned solution (NaN on failure);
-    ``kick_voltage`` V (None without kick); ``ipopt_time_s`` is the solver's own wall
-    time (CasADi's ``t_wall_total``, evaluations included), ``wall_time_s`` the whole
-    call (NLP build if not cached, kick simulation, checks); ``iterations`` summed over
-    solves. ``x_opt`` is the scaled decision vector [T_f / T_REF, sigma~, U_p / U_REF];
-    pass the result as ``x0`` to warm start (with ``warm_data``, its lifted
-    primal-dual solution, when the problem shape matches).
+    ``kick`` the plan's :class:`Kick` (none or volts; a failed optimised plan keeps
+    ``OPTIMISE_KICK``), ``kick_voltage`` its U_p in V or None; ``ipopt_time_s`` is the
+    solver's own wall time (CasADi's ``t_wall_total``, evaluations included),
+    ``wall_time_s`` the whole call (NLP build if not cached, kick simulation, checks);
+    ``iterations`` summed over solves. ``x_opt`` is the scaled decision vector
+    [T_f / T_REF, sigma~, U_p / U_REF]; pass the result as ``x0`` to warm start (with
+    ``warm_data``, its lifted primal-dual solution, when the problem shape matches).
     """
 
     success: bool
@@ -527,7 +497,7 @@ class PlanResult:
     trajectory: Trajectory | None
     T_f: float
     cost: float
-    kick_voltage: float | None
+    kick: Kick
     ipopt_time_s: float
     wall_time_s: float
     iterations: int
@@ -537,13 +507,21 @@ class PlanResult:
     info: dict = field(default_factory=dict)
     warm_data: dict | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        require_kick(self.kick)
+
+    @property
+    def kick_voltage(self) -> float | None:
+        """U_p (V) of the plan's kick, None without one (``kick.voltage``)."""
+        return self.kick.voltage
+
 
 @dataclass(frozen=True)
 class _Request:
     xi0: np.ndarray      # (3,) forward-time start
     xi_f: np.ndarray     # (3,) forward-time goal
     reverse: bool
-    kick: float | str | None
+    kick: Kick
     start_label: Any
     goal_label: Any
     x_kick: np.ndarray | None  # full post-kick state for a fixed kick
@@ -559,7 +537,7 @@ def _level(spec, p: ModelParams):
     return float(spec), np.array([z, 0.0, 0.0])
 
 
-def _request(act, forces, start, goal, kick_voltage, reverse) -> _Request:
+def _request(act, forces, start, goal, kick: Kick, reverse) -> _Request:
     p = _model(act, forces)
     goal_label, xi_f = _level(goal, p)
     if goal_label == REST and isinstance(start, str) and start == REST:
@@ -569,26 +547,26 @@ def _request(act, forces, start, goal, kick_voltage, reverse) -> _Request:
         start_label, xi0 = _level(start, p)
     else:
         start_label, xi0 = "state", np.asarray(start, dtype=float).reshape(3)
-    if kick_voltage is not None:
+    if not kick.is_none:
         if start_label != REST or goal_label == REST:
             raise ValueError("a kick is only possible for an upward transition from rest")
-        if kick_voltage != "optimise":
-            U = float(kick_voltage)
+        if kick.is_volts:
+            U = kick.voltage
             if not KICK_U_MIN <= U <= act.piezo_U_max:
                 raise ValueError(f"kick voltage {U} V outside [{KICK_U_MIN}, {act.piezo_U_max}] V")
             x_kick = post_kick_state(act, forces, U)
             xi0 = flat_state(x_kick, act, forces)
     if reverse == "auto":
         reverse = goal_label == REST and start_label != "state"
-    if reverse and (kick_voltage is not None or abs(xi0[1]) + abs(xi0[2]) > 0):
+    if reverse and (not kick.is_none or abs(xi0[1]) + abs(xi0[2]) > 0):
         raise ValueError("the time-reversed problem needs a start at rest (zero z', z'')")
-    return _Request(xi0, xi_f, bool(reverse), kick_voltage, start_label, goal_label, x_kick)
+    return _Request(xi0, xi_f, bool(reverse), kick, start_label, goal_label, x_kick)
 
 
 def _auto_nominal(req: _Request) -> str:
     moving = abs(req.xi0[1]) > 1e-9 or abs(req.xi0[2]) > 1e-9
     from_rest = req.start_label == REST and not req.reverse
-    return "exp" if (req.kick is not None or moving or from_rest) else "poly"
+    return "exp" if (not req.kick.is_none or moving or from_rest) else "poly"
 
 
 def _warm_start(prob: _Problem, x0):
@@ -607,8 +585,8 @@ def _warm_start(prob: _Problem, x0):
         xc = np.r_[x0.T_f / T_REF, np.zeros(prob.nx - 2), 0.0]
     else:
         return None, None
-    if prob.kick and x0.kick_voltage:
-        xc[-1] = x0.kick_voltage / U_REF
+    if prob.kick and x0.kick.is_volts:
+        xc[-1] = x0.kick.voltage / U_REF
     wd = x0.warm_data
     same = wd is not None and wd["shape"] == prob.shape
     return xc, (wd if same else None)
@@ -654,7 +632,7 @@ def mirror_in_time(t, z, dz, ddz, v):
             np.asarray(ddz)[::-1].copy(), v_m)
 
 
-def _fail(status, t_start, ipopt_t=0.0, iters=0, build=0.0, kick=None, n_sigma=0, info=None):
+def _fail(status, t_start, ipopt_t=0.0, iters=0, build=0.0, kick=NO_KICK, n_sigma=0, info=None):
     return PlanResult(False, status, None, math.nan, math.nan, kick, ipopt_t,
                       time.perf_counter() - t_start, iters, build, None, n_sigma, info or {})
 
@@ -692,7 +670,7 @@ def _solve(prob: _Problem, solver, pvec, guess_c, bounds_c, lim, warm=None):
 
 
 def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
-         kick_voltage: float | str | None = None, n_sigma: int = 4, w1: float = 1.0,
+         kick: Kick = NO_KICK, n_sigma: int = 4, w1: float = 1.0,
          w2: float | None = None, max_wall_s: float = 10.0, max_iter: int = 300,
          n_starts: int = 3, T_min: float = 2e-3, T_max: float = 0.1, q_min: int = 80,
          current_frac: float = 1.0, nominal: str = "auto", reverse: bool | str = "auto",
@@ -702,8 +680,9 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
 
     ``start``: "rest" (on the piezo), a levitation height in m (refined to the
     model's equilibrium, e.g. 2.5086e-3), or a flat state [z, z', z''] (m, m/s,
-    m/s^2) to replan from. ``goal``: "rest" or a height in m. ``kick_voltage``:
-    None (no kick), a peak voltage in V, or "optimise" (only for rest -> height).
+    m/s^2) to replan from. ``goal``: "rest" or a height in m. ``kick``: a :class:`Kick`,
+    NO_KICK, ``Kick.volts(U_p)`` (U_p in [KICK_U_MIN, U_max] V) or OPTIMISE_KICK (a kick
+    only for rest -> height); TypeError for anything else.
     ``n_sigma``: free sigma parameters s >= 0 (eq. 36). Weights: ``w1`` (1/s),
     ``w2`` (A^-2, default 1/i_max^2).
 
@@ -718,7 +697,7 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
     t_start = time.perf_counter()
     if n_sigma < 0:
         raise ValueError("n_sigma must be >= 0")
-    req = _request(act, forces, start, goal, kick_voltage, reverse)
+    req = _request(act, forces, start, goal, require_kick(kick), reverse)
     nominal = _auto_nominal(req) if nominal == "auto" else nominal
     if nominal not in ("poly", "exp"):
         raise ValueError(f"unknown nominal '{nominal}'")
@@ -726,7 +705,7 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
     w2 = 1.0 / (act.coil_u_max / act.coil_R) ** 2 if w2 is None else float(w2)
     ipopt = {"max_iter": int(max_iter), "max_wall_time": float(max_wall_s),
              "max_cpu_time": float(max_wall_s), "tol": float(tol)}
-    optimise_kick = req.kick == "optimise"
+    optimise_kick = req.kick.is_optimise
     prob, build = _problem(act, forces, n_sigma, nominal, optimise_kick, q_min, lambda_law,
                            symbolic)
     xs, xe = (req.xi_f, req.xi0) if req.reverse else (req.xi0, req.xi_f)
@@ -753,7 +732,7 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
             best = (xo, f, status, data)
     info = {"nominal": nominal, "reverse": req.reverse, "q": q, "runs": runs,
             "warm": warm_c is not None, "warm_multipliers": warm_l is not None}
-    kick_used = None if req.kick is None else (float(req.kick) if not optimise_kick else None)
+    kick_used = req.kick   # none or volts; an optimised kick is resolved by _polish_kick
     if best is None:
         info["ipopt_status"] = runs[0]["status"]
         return _fail(runs[0]["status"], t_start, t_ip, iters, build, kick_used, n_sigma, info)
@@ -774,7 +753,7 @@ def plan(act: MagneticActuator, forces: MagneticForces, start, goal, *, x0=None,
 def _polish_kick(act, forces, start, goal, xo, f, info, t_start, t_ip, iters, build, kw):
     """Re-solve with U_p fixed at the optimum and the exactly simulated post-kick state."""
     U_opt = float(xo[-1] * U_REF)
-    res = plan(act, forces, start, goal, x0=np.r_[xo[:-1], 0.0], kick_voltage=U_opt, **kw)
+    res = plan(act, forces, start, goal, x0=np.r_[xo[:-1], 0.0], kick=Kick.volts(U_opt), **kw)
     res.info.update(kick_optimised=True, U_opt_table=U_opt, cost_table=f, runs_table=info["runs"],
                     polish_iterations=res.iterations)
     res.ipopt_time_s += t_ip
@@ -816,8 +795,8 @@ def _finish(prob, xo, pvec, req, act, forces, i_max, info, t_start, t_ip, iters,
         return _fail(f"height_limit_violated ([{z.min():.4g}, {z.max():.4g}] m)", t_start, t_ip,
                      iters, build, kick_used, n_sigma, info)
     sigma = (xo[1:1 + n_sigma] * L_REF / T**3).tolist()
-    meta = {"start": req.start_label, "goal": req.goal_label, "kick_voltage": kick_used,
-            "t_kick": T_KICK if kick_used is not None else 0.0, "cost": J, "T_f": T,
+    meta = {"start": req.start_label, "goal": req.goal_label, "kick_voltage": kick_used.voltage,
+            "t_kick": T_KICK if kick_used.is_volts else 0.0, "cost": J, "T_f": T,
             "int_iTi_A2s": int_ii, "cost_spline": w1 * T + w2 * int_ii, "n_sigma": n_sigma,
             "sigma_m_per_s3": sigma, "w1": w1, "w2": w2, "i_max_a": i_max,
             "status": info["ipopt_status"],
@@ -850,25 +829,26 @@ def _key_py(k):
 
 
 def build_library(setup: str, path: str | Path, n_sigma: int = 4, progress: bool = True,
-                  kick_voltage: float | str | None = "optimise",
+                  kick: Kick = OPTIMISE_KICK,
                   act: MagneticActuator | None = None, forces: MagneticForces | None = None,
                   **plan_kw) -> dict:
     """Plan every transition between the resting positions of ``setup`` and save to ``path`` (.npz).
 
-    Upward transitions from rest use ``kick_voltage`` ("optimise", a voltage or None),
-    all others no kick. Returns {(start, goal): PlanResult}. Failed transitions are
-    listed in the file's index without a trajectory.
+    Upward transitions from rest use ``kick`` (a :class:`Kick`), all others no kick. Returns
+    {(start, goal): PlanResult}. Failed transitions are listed in the file's index without
+    a trajectory.
     """
     from tqdm import tqdm
 
+    require_kick(kick)
     act = act or load_actuator(setup)
     forces = forces or load_forces(act)
     levels = resting_positions(act, forces)
     pairs = [(a, b) for a in levels for b in levels if a != b]
     results = {}
     for a, b in tqdm(pairs, desc=f"library {setup}", disable=not progress):
-        kick = kick_voltage if a == REST else None
-        results[(a, b)] = plan(act, forces, a, b, kick_voltage=kick, n_sigma=n_sigma, **plan_kw)
+        results[(a, b)] = plan(act, forces, a, b, kick=kick if a == REST else NO_KICK,
+                               n_sigma=n_sigma, **plan_kw)
     save_library(path, results, setup)
     return results
 
@@ -878,7 +858,7 @@ def save_library(path: str | Path, results: dict, setup: str = "") -> None:
     arrays, index = {}, []
     for j, ((a, b), res) in enumerate(results.items()):
         entry = {"start": _key_json(a), "goal": _key_json(b), "success": res.success,
-                 "status": res.status, "kick_voltage": res.kick_voltage,
+                 "status": res.status, "kick_voltage": res.kick.voltage,
                  "cost": res.cost if res.success else None, "T_f": res.T_f if res.success else None}
         if res.success:
             tr = res.trajectory
@@ -906,16 +886,17 @@ def load_library(path: str | Path) -> dict:
     return out
 
 
-def _kick_arg(s: str):
-    """'none' -> None, 'optimise', or a peak voltage in [KICK_U_MIN, U_max] V (the U_p table)."""
+def _kick_arg(s: str) -> Kick:
+    """--kick-voltage: 'none' -> NO_KICK, 'optimise' -> OPTIMISE_KICK, or a peak voltage in
+    [KICK_U_MIN, U_max] V (the U_p table) -> Kick.volts."""
     from kickcatch_ros.cli_types import PIEZO_U_MAX_V, number
 
     if s.lower() == "none":
-        return None
+        return NO_KICK
     if s == "optimise":
-        return s
+        return OPTIMISE_KICK
     try:
-        return number(KICK_U_MIN, PIEZO_U_MAX_V, unit="V")(s)
+        return Kick.volts(number(KICK_U_MIN, PIEZO_U_MAX_V, unit="V")(s))
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
             f"expected 'optimise', 'none' or a number in [{KICK_U_MIN:g}, {PIEZO_U_MAX_V:g}] V, "
@@ -938,10 +919,10 @@ def main_library(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     res = build_library(a.setup, a.out, a.n_sigma, progress=not a.no_progress,
-                        kick_voltage=a.kick_voltage)
+                        kick=a.kick_voltage)
     print(f"{'start':>10} {'goal':>10} {'ok':>3} {'T_f/ms':>8} {'cost':>9} {'U_p/V':>6}  status")
     for (s, g), r in res.items():
-        u = "-" if r.kick_voltage is None else f"{r.kick_voltage:.1f}"
+        u = "-" if r.kick.voltage is None else f"{r.kick.voltage:.1f}"
         print(f"{_key_json(s):>10} {_key_json(g):>10} {'y' if r.success else 'n':>3} "
               f"{r.T_f * 1e3:8.3f} {r.cost:9.5f} {u:>6}  {r.status}")
     print(f"saved {a.out}")

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick
+
 
 @dataclass(frozen=True)
 class Trajectory:
@@ -24,7 +26,8 @@ class Trajectory:
     Shapes: ``t`` (N,) s; ``z`` (N,) m; ``dz`` (N,) m/s; ``ddz`` (N,) m/s^2;
     ``v`` (N,) m/s^3, the third derivative held over [t_k, t_k+1);
     ``i_pred`` (N, n) A, currents the plan predicts (eqs. 23-26).
-    ``meta`` is free-form (start/goal, kick voltage, solver status, cost...).
+    ``meta`` is free-form (start/goal, kick voltage, solver status, cost...); its
+    ``"kick_voltage"`` (JSON: null = no kick, else U_p in V) is read by :attr:`kick`.
     """
 
     t: np.ndarray
@@ -52,6 +55,13 @@ class Trajectory:
     def T_f(self) -> float:
         """Transition time, s."""
         return float(self.t[-1] - self.t[0])
+
+    @property
+    def kick(self) -> Kick:
+        """The kick this plan starts with: ``meta["kick_voltage"]`` None (or 0, absent) ->
+        NO_KICK, else ``Kick.volts``; ValueError for a value that is no voltage."""
+        volts = self.meta.get("kick_voltage")
+        return NO_KICK if volts is None or volts == 0 else Kick.volts(volts)
 
     @property
     def xi_f(self) -> np.ndarray:

@@ -19,7 +19,7 @@ from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.ros import params as rosparams
-from kickcatch_ros.ros.convert import trajectory_to_msg
+from kickcatch_ros.ros.convert import kick_from_plan_request, trajectory_to_msg
 from kickcatch_ros.ros.runner import run_node
 from kickcatch_ros.settings import ParamSpec
 
@@ -78,9 +78,7 @@ class TrajectoryPlanner(Node):
             goal = self.position(req.goal_index, req.goal_height)
             if req.has_initial_state:
                 start = [req.initial_position, req.initial_velocity, req.initial_acceleration]
-            kick = "optimise" if req.optimise_kick else (req.kick_voltage or None)
-            if kick is not None and kick != "optimise" and not 0 < kick <= self.act.piezo_U_max:
-                raise ValueError(f"kick voltage {kick} V outside (0, {self.act.piezo_U_max}] V")
+            kick = kick_from_plan_request(req, self.act.piezo_U_max)
             n_sigma = int(req.n_sigma) or self.p["default_n_sigma"]
             if not MIN_N_SIGMA <= n_sigma <= MAX_N_SIGMA:
                 raise ValueError(f"n_sigma {n_sigma} outside {MIN_N_SIGMA}..{MAX_N_SIGMA} "
@@ -88,7 +86,7 @@ class TrajectoryPlanner(Node):
             _check_fields(req, self.act.tube_cap)
             w1 = req.w1 if req.w1 > 0 else self.p["w1"]
             w2 = req.w2 if req.w2 > 0 else (self.p["w2"] if self.p["w2"] > 0 else None)
-            result = plan(self.act, self.forces, start, goal, kick_voltage=kick, n_sigma=n_sigma,
+            result = plan(self.act, self.forces, start, goal, kick=kick, n_sigma=n_sigma,
                           w1=w1, w2=w2, max_wall_s=self.p["max_wall_s"],
                           max_iter=self.p["max_iter"])
         except ValueError as exc:
@@ -102,7 +100,7 @@ class TrajectoryPlanner(Node):
         res.t_final, res.cost = float(result.T_f), float(result.cost)
         res.solve_time = float(result.ipopt_time_s)
         if result.success:
-            res.trajectory = trajectory_to_msg(result.trajectory, result.kick_voltage)
+            res.trajectory = trajectory_to_msg(result.trajectory, result.kick)
         self.get_logger().info(f"plan {start} -> {goal}: {res.status}, T_f = {res.t_final:.4f} s, "
                                f"IPOPT {res.solve_time:.3f} s")
         return res
