@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kickcatch_ros import actuators
 from kickcatch_ros.rosenv import ensure_ros_env
 
 __all__ = ["Graph", "LaunchError", "executable", "share_dir", "start_graph"]
@@ -135,26 +136,6 @@ class Graph:
         self.stop()
 
 
-GRAPHS = {
-    # name: [(node name, executable, its own params file[, fixed -p overrides])], in start order
-    "magnetic": [("plant_simulator", "plant_simulator", "plant_simulator.yaml"),
-                 ("trajectory_planner", "trajectory_planner", "trajectory_planner.yaml"),
-                 ("magnetic_controller", "magnetic_controller", "magnetic_controller.yaml")],
-    "sphere": [("plant_simulator", "plant_simulator", "plant_simulator.yaml",
-                ("actuator:=sphere",)),
-               ("sphere_controller", "sphere_controller", "sphere_controller.yaml")],
-}
-BACKGROUND = {"trajectory_planner"}   # nodes started at a lower priority in real time
-# nodes whose answers do not depend on time (the planner is a pure service on a steady
-# timer): in lock-step they do not follow /clock, which would wake them once per sample
-# (2000/s) on the two cores the loop needs (bench_graph: lock-step tour RTF 0.43 -> 0.63)
-WALL_CLOCK_NODES = {"trajectory_planner"}
-# real-time defaults of a graph's plant (a -p override wins): the full sphere model costs
-# ~0.4 s of CPU per kick, far more than its 1 ms sample, so real time uses the eq. (52) table
-REALTIME_PLANT = {"sphere": ("sphere.fidelity:=discrete",)}
-SHARED_PARAMS = {"magnetic": "magnetic_actuator.yaml", "sphere": "sphere_actuator.yaml"}
-
-
 def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrides=()) -> list[str]:
     """--ros-args for one node: its own file, then the shared '/**' file, user files, -p.
 
@@ -163,7 +144,7 @@ def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrid
     """
     params = share_dir(env) / "params"
     args = ["--ros-args", "--params-file", str(params / own),
-            "--params-file", str(params / SHARED_PARAMS[graph])]
+            "--params-file", str(params / actuators.get(graph).shared_params)]
     for f in extra_files:
         args += ["--params-file", str(Path(f).resolve())]
     for o in overrides:
@@ -172,30 +153,37 @@ def node_args(graph: str, own: str, env: dict[str, str], extra_files=(), overrid
 
 
 def realtime_cores(node_name: str) -> tuple[str, ...]:
-    """Default pinning of a real-time graph: plant on core 0, its controller on core 1
-    (on two cores this lifted the samples answered from 81 % to 93 %, bench/bench_realtime.py);
-    a ``-p cpu_core:=...`` override wins."""
+    """Default pinning of a real-time graph, from the registry: plant on core 0, its
+    controller on core 1 (on two cores this lifted the samples answered from 81 % to 93 %,
+    bench/bench_realtime.py); a ``-p cpu_core:=...`` override wins."""
     if (os.cpu_count() or 1) < 2:
         return ()
-    core = {"plant_simulator": "0", "magnetic_controller": "1", "sphere_controller": "1"}
-    return (f"cpu_core:={core[node_name]}",) if node_name in core else ()
+    cores = {n.name: n.core for a in actuators.ACTUATORS.values() for n in a.graph if n.core}
+    return (f"cpu_core:={cores[node_name]}",) if node_name in cores else ()
 
 
-def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrides=()) -> None:
-    """Start every node of graph ``name`` in ``graph``; lock-step nodes follow /clock."""
+def start_graph(graph: Graph, name: str, lockstep: bool, extra_files=(), overrides=(),
+                hardware: bool = False) -> None:
+    """Start every node of actuator ``name``'s graph in ``graph``; lock-step nodes follow
+    /clock. ``hardware``: start all but the plant simulator, whose place a rig driver
+    speaking the contract takes (real time only: a rig has no lock-step)."""
+    act = actuators.get(name)
+    if hardware and lockstep:
+        raise LaunchError("--hardware runs in real time: a rig does not follow /clock")
     mode = "lockstep" if lockstep else "realtime"
-    for node_name, exe, own, *fixed in GRAPHS[name]:
-        pinned = () if lockstep else realtime_cores(node_name)
-        if not lockstep and node_name == "plant_simulator":
-            pinned += REALTIME_PLANT.get(name, ())
-        ov = [*(fixed[0] if fixed else ()), *pinned, *overrides]
-        sim_time = lockstep and node_name not in WALL_CLOCK_NODES
-        ov.append(f"clock_mode:={mode}" if node_name == "plant_simulator"
+    for node in act.graph:
+        if hardware and node.plant:
+            continue
+        pinned = () if lockstep else realtime_cores(node.name)
+        if not lockstep and node.plant:
+            pinned += act.realtime_plant
+        ov = [*node.fixed, *pinned, *overrides]
+        sim_time = lockstep and not node.wall_clock
+        ov.append(f"clock_mode:={mode}" if node.plant
                   else f"use_sim_time:={'true' if sim_time else 'false'}")
-        # IPOPT is no real-time work: in real time it yields the cores to plant and controller
-        background = ["nice", "-n", "10"] if not lockstep and node_name in BACKGROUND else None
-        graph.start(node_name, exe, node_args(name, own, graph.env, extra_files, ov),
-                    prefix=background)
+        background = ["nice", "-n", "10"] if not lockstep and node.background else None
+        graph.start(node.name, node.executable,
+                    node_args(name, node.params, graph.env, extra_files, ov), prefix=background)
 
 
 def run_until_signal(graph: Graph) -> int:

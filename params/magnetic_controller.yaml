@@ -4,7 +4,6 @@
 magnetic_controller:
   ros__parameters:
     setup: setup1
-    sample_rate_hz: 2000.0        # = the plant's sample rate (params/plant_simulator.yaml)
     library_file: ""              # trajectory library (.npz, `kickcatch plan-library`); "" = plan each move
     planner_timeout_s: 120.0      # s wall, wait for the planner service
     stale_timeout_s: 0.1          # s wall without a sensor sample -> coils at 0 V, diagnostic ERROR

@@ -28,8 +28,8 @@ from ros_helpers import Spinner, wait_until  # noqa: E402
 from kickcatch_ros.bag import Bag, BagError  # noqa: E402
 from kickcatch_ros.bag.schemas import installed_hash  # noqa: E402
 from kickcatch_ros.launch import Graph, share_dir  # noqa: E402
-from kickcatch_ros.ros.recorder_node import message_class  # noqa: E402
-from kickcatch_ros.ros.replayer_node import header_stamp_ns  # noqa: E402
+from kickcatch_ros.ros.topics import message_class  # noqa: E402
+from kickcatch_ros.ros.topics import header_stamp_ns  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -41,7 +41,7 @@ SENSORS = ("/clock", "/magnetic/position", "/magnetic/currents")
 COIL = "/magnetic/cmd/coil_voltage"
 KICK = "/magnetic/cmd/piezo_kick"
 DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
-CLI = [sys.executable, "-m", "kickcatch_ros.cli", "bag"]
+CLI = [sys.executable, "-m", "kickcatch_ros.app.cli", "bag"]
 # Controllers whose recorded commands a lock-step replay must reproduce exactly:
 # (executable, parameters). The flatness controller joins this list when it exists.
 CONTROLLERS = [("open_loop_kick", {"duration_s": DURATION_S})]

@@ -185,7 +185,7 @@ def test_csv_export_flattens_fields_exactly(tmp_path):
 def test_cli_reports_with_json_and_plots(tmp_path):
     w, _ = write_bag(tmp_path / "p", n=100)
     w.close()
-    cli = [sys.executable, "-m", "kickcatch_ros.cli", "bag"]
+    cli = [sys.executable, "-m", "kickcatch_ros.app.cli", "bag"]
     out = subprocess.run(cli + ["info", str(tmp_path / "p"), "--json"], capture_output=True,
                          text=True, check=True).stdout
     info = json.loads(out.strip().splitlines()[-1])

@@ -437,7 +437,7 @@ def test_bag_layout_is_rosbag2_jazzys(bags):
 
 
 def test_bags_with_the_old_delimiter_still_read_here_but_not_in_foxglove(bags, foxglove):
-    from kickcatch_ros.ros.replayer_node import header_stamp_ns
+    from kickcatch_ros.ros.topics import header_stamp_ns
     old, new = Bag(bags["legacy"]), Bag(bags["zstd"])
     schemas = {sc.name: sc.data.decode() for s in old.scans for sc in s.schemas.values()}
     assert "\nMSG: std_msgs/msg/Header\n" in schemas["kickcatch_interfaces/msg/CoilCurrents"]

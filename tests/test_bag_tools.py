@@ -19,7 +19,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from kickcatch_ros import cli as kickcatch_cli
+from kickcatch_ros.app import cli as kickcatch_cli
 from kickcatch_ros.bag import Bag, BagError, rebuild
 from test_bag_files import write_bag
 

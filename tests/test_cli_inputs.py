@@ -1,6 +1,6 @@
 """Hostile values of every numeric ``kickcatch`` option: one stderr line, exit 2, no run.
 
-In-process through kickcatch_ros.cli.main with every command replaced by a stub that
+In-process through kickcatch_ros.app.cli.main with every command replaced by a stub that
 fails the test if it is reached, so a value that slips through is a failure, not a
 long run. A few subprocess checks through the installed ``kickcatch`` at the end.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from kickcatch_ros import cli
+from kickcatch_ros.app import cli
 from kickcatch_ros import cli_types as ct
 
 KICKCATCH = sys.prefix + "/bin/kickcatch"
@@ -49,8 +49,8 @@ CASES = [
     (("experiment", "kick-sweep"), "--n-sigma", ["0", "33", "-1", "2.5"]),
     (("experiment", "kick-sweep"), "--kick-scatter", ["-0.1", "1.1"]),
     (("experiment", "kick-mismatch"), "--target", ["-0.001", "0.02"]),
-    (("experiment", "kick-mismatch"), "--planned-voltage", ["-5", "101"]),
-    (("experiment", "kick-mismatch"), "--applied", ["-5", "101"]),
+    (("experiment", "kick-mismatch"), "--planned-voltage", ["-5", "101", "0"]),
+    (("experiment", "kick-mismatch"), "--applied", ["-5", "101", "0", "-0.001"]),
     (("experiment", "kick-mismatch"), "--n-sigma", ["0", "33"]),
     (("experiment", "kick-mismatch"), "--kick-scatter", ["-1.5", "2"]),
     (("experiment", "sigma-sweep"), "--n-sigma", ["0", "33", "1000", "-2"]),
@@ -187,7 +187,8 @@ def test_every_numeric_option_is_covered():
     ["experiment", "kick-sweep", "--voltages", "0", "2", "100", "--target", "0", "0.014",
      "--n-sigma", "1", "--kick-scatter", "0", "--seed", "0", "--t-guesses-ms",
      "--max-wall-s", "600", "--q-min", "10000", "--hold-after-ms", "0"],
-    ["experiment", "kick-mismatch", "--kick-scatter", "-1", "--applied", "0", "100"],
+    ["experiment", "kick-mismatch", "--kick-scatter", "-1", "--applied", "0.001", "100",
+     "--planned-voltage", "0.5"],
     ["experiment", "sigma-sweep", "--n-sigma", "32", "--transitions", "rest:0", "0:0.005",
      "--fig10"],
     ["experiment", "sphere-setpoint", "--prelearn", "0", "--mismatch", "-180", "180",
@@ -207,7 +208,7 @@ def test_valid_values_still_reach_the_command(no_commands, capsys, argv):
 
 def test_defaults_and_the_reproduce_profiles_still_parse():
     """The registry's argv (papers' settings and --quick) parse; defaults keep their values."""
-    from kickcatch_ros.reproduce import EXPERIMENTS
+    from kickcatch_ros.app.claims import EXPERIMENTS
     parser = cli.build_parser()
     for e in EXPERIMENTS:
         for quick in (False, True):

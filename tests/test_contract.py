@@ -51,7 +51,16 @@ def test_the_plant_defaults_are_the_contract_values():
     assert flat["sphere.sample_rate_hz"] == contract.SPHERE_RATE_HZ
     ctrl = load_params([PARAMS_DIR / "magnetic_controller.yaml"], "magnetic_controller")
     assert ctrl["command_delay_samples"] == contract.COMMAND_DELAY_SAMPLES
-    assert ctrl["sample_rate_hz"] == flat["sample_rate_hz"]
+
+
+def test_the_rate_has_one_owner():
+    """The rig's params set the sample rate; the controller's file does not repeat it, its
+    default is the contract's rate, and a different plant rate stops its loop (README)."""
+    from kickcatch_ros.ros.controller_node import SPECS
+    ctrl = load_params([PARAMS_DIR / "magnetic_controller.yaml"], "magnetic_controller")
+    assert "sample_rate_hz" not in ctrl
+    assert {s.name: s.default for s in SPECS}["sample_rate_hz"] == contract.MAGNETIC_RATE_HZ
+    assert {s.name: s.default for s in PLANT_SPECS}["sample_rate_hz"] == contract.MAGNETIC_RATE_HZ
 
 
 def test_sample_gap():

@@ -11,7 +11,7 @@ import json
 import pytest
 
 from kickcatch_ros.magnetic.experiments import tour_transitions
-from kickcatch_ros.magnetic.experiments_cli import add_subcommands
+from kickcatch_ros.app.magnetic_cli import add_subcommands
 
 Z1, Z2 = 0.0025086, 0.0050671  # m, Setup 1 stable equilibria
 FAST = ["--n-starts", "1", "--q-min", "40", "--quiet", "--json"]
@@ -87,6 +87,9 @@ def test_kick_mismatch_feedback_converges(capsys, tmp_path):
     assert doc["all_converged"]
 
 
+EFFORT_RATIO = {0: 2.07, 1: 1.70, 2: 1.10}   # n_sigma -> executed / planned int i^T i
+
+
 def test_sigma_sweep_against_the_polynomial(capsys, tmp_path):
     doc = run_cli(capsys, tmp_path, "sigma-sweep", "--n-sigma", "1", "2", "--transitions", "0:1",
                   "--t-guesses-ms")
@@ -103,9 +106,15 @@ def test_sigma_sweep_against_the_polynomial(capsys, tmp_path):
         # J = T_f + int i^T i / i_max^2 (the planner's default weights)
         assert e["cost"] == pytest.approx(e["T_f_total_s"] + e["planned_int_iTi_A2s"] / i_max**2,
                                           rel=0.02)
-        # the controller spends about what the plan predicts (plus settling)
-        assert 0.5 < e["executed_int_iTi_plan_window_A2s"] / e["planned_int_iTi_A2s"] < 5
+        # executed over planned current effort in the plan's window (measured: 2.07 for the
+        # polynomial, 1.70 and 1.10 for 1 and 2 sigmas; the observer's start and the catch
+        # add effort): pinned, so a controller or planner that changes it shows here
+        ratio = e["executed_int_iTi_plan_window_A2s"] / e["planned_int_iTi_A2s"]
+        assert ratio == pytest.approx(EFFORT_RATIO[e["n_sigma"]], rel=0.03)
         assert e["executed_int_iTi_A2s"] >= e["executed_int_iTi_plan_window_A2s"]
     assert set(doc["cost_ratio_to_polynomial"]) == {"1", "2"}
     assert doc["cost_ratio_to_polynomial"]["2"] == pytest.approx(sweep[1]["cost"] / poly["cost"])
-    assert doc["best_n_sigma"] in (1, 2)
+    # 2 sigmas cost 31 % less than the polynomial, 1 sigma 13 % less (measured 0.690, 0.875)
+    assert doc["cost_ratio_to_polynomial"]["1"] == pytest.approx(0.875, rel=0.02)
+    assert doc["cost_ratio_to_polynomial"]["2"] == pytest.approx(0.690, rel=0.02)
+    assert doc["best_n_sigma"] == 2

@@ -71,3 +71,54 @@ def test_a_bad_parameter_ends_the_launch_with_exit_2_and_one_line():
     out = proc.stdout + proc.stderr
     assert "plant_simulator: error: parameter 'sample_rate_hz'" in out
     assert "Traceback" not in out
+
+
+def test_hardware_launch_leaves_the_plant_to_a_rig_driver_and_closes_the_loop_over_it(
+        ros_context, tmp_path):
+    """`kickcatch launch magnetic --hardware` starts planner and controller but no
+    plant_simulator; the magnetic driver (fed by the scripted fake device, started apart as
+    on a rig PC) takes its place: the controller steps on the driver's samples and the
+    driver applies its commands to the device."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.experimental import EventsExecutor
+    from ros_helpers import DEEP, Spinner, wait_until
+
+    import fake_device
+    from kickcatch_ros.launch import share_dir
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (os.path.dirname(__file__),
+                                                    env.get("PYTHONPATH")) if p)
+    record = tmp_path / "device_record.txt"
+    driver = subprocess.Popen(
+        [KICKCATCH, "run", "magnetic_driver", "--ros-args", "--params-file",
+         str(share_dir() / "params" / "magnetic_driver.yaml"),
+         "-p", "device:=fake_device:FakeDevice", "-p", f"device_config:={record}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    launch = subprocess.Popen([KICKCATCH, "launch", "magnetic", "--hardware", "--keep-domain"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env=env, start_new_session=True)
+    node = rclpy.create_node("hw_probe", context=ros_context)
+    diag = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, DEEP)
+    ex = EventsExecutor(context=ros_context)
+    ex.add_node(node)
+    spin = Spinner(ex)
+
+    def value(status, key):
+        st = [s for a in list(diag) for s in a.status if s.name == status]
+        return int({kv.key: kv.value for kv in st[-1].values}.get(key, 0)) if st else 0
+    try:
+        lines = wait_for_nodes(launch, ("trajectory_planner", "magnetic_controller"))
+        assert any("--hardware: no plant_simulator" in ln for ln in lines)
+        assert len(children(launch.pid)) == 2
+        assert wait_until(lambda: value("magnetic_controller: loop", "steps") > 1000, 60.0)
+        assert wait_until(lambda: value("magnetic_driver: commands", "accepted") > 1000, 30.0)
+        assert fake_device.read_record(record)["w"]          # the device got the writes
+        assert "plant_simulator" not in node.get_node_names()
+    finally:
+        spin.stop()
+        for p in (launch, driver):
+            p.send_signal(signal.SIGINT)
+        assert launch.wait(timeout=60) == 0 and driver.wait(timeout=30) == 0

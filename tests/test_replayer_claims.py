@@ -40,7 +40,7 @@ from kickcatch_ros.ros.qos import GOAL as GOAL_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
-CLI = [sys.executable, "-m", "kickcatch_ros.cli", "bag"]
+CLI = [sys.executable, "-m", "kickcatch_ros.app.cli", "bag"]
 STREAM, BEST, CLOCK, GOAL = "/kc/stream", "/kc/best_effort", "/clock", "/magnetic/goal"
 N_STREAM = 500                 # numbered strings at 200 Hz: a 2.5 s bag
 PERIOD_S = 0.005

@@ -5,17 +5,19 @@ import sys
 
 import pytest
 
-from kickcatch_ros import reproduce as rp
+from kickcatch_ros.app import claims as cl
+from kickcatch_ros.app import reproduce as rp
+from kickcatch_ros.app.cli import build_parser
 
 KICKCATCH = sys.prefix + "/bin/kickcatch"
 
 
-def claims_of(experiment: str) -> list[rp.Claim]:
-    return [c for c in rp.CLAIMS if c.experiment == experiment]
+def claims_of(experiment: str) -> list[cl.Claim]:
+    return [c for c in cl.CLAIMS if c.experiment == experiment]
 
 
 def judged(experiment: str, result: dict) -> list[rp.Row]:
-    exp = next(e for e in rp.EXPERIMENTS if e.name == experiment)
+    exp = next(e for e in cl.EXPERIMENTS if e.name == experiment)
     return rp.judge_all(claims_of(experiment), {experiment: rp.Run(exp, "ok", result=result)})
 
 
@@ -127,7 +129,7 @@ def test_offsets_claim_reads_the_alpha_minus_20_point():
 
 def test_failed_run_is_not_run_and_a_missing_key_is_an_extraction_failure():
     claim = claims_of("sphere-kick")[0]
-    exp = next(e for e in rp.EXPERIMENTS if e.name == "sphere-kick")
+    exp = next(e for e in cl.EXPERIMENTS if e.name == "sphere-kick")
     assert rp.judge(claim, rp.Run(exp, "failed")).verdict == rp.NOT_RUN
     row = rp.judge(claim, rp.Run(exp, "ok", result={"width_deg": 0.6}))
     assert row.verdict == rp.EXTRACTION_FAILED and "KeyError" in row.model
@@ -135,36 +137,37 @@ def test_failed_run_is_not_run_and_a_missing_key_is_an_extraction_failure():
 
 # ------------------------------------------------------------------ registry and report
 def test_registry_is_consistent():
-    names = [e.name for e in rp.EXPERIMENTS]
+    names = [e.name for e in cl.EXPERIMENTS]
     assert len(names) == len(set(names))
-    assert {c.experiment for c in rp.CLAIMS} <= set(names)
-    for e in rp.EXPERIMENTS:
-        assert e.optional or rp.command_exists(e.command), e.name
-    assert not rp.command_exists(("experiment", "no-such-experiment"))
-    assert len(rp.select(rp.EXPERIMENTS, ["equilibria"])) == 4
-    assert all(e.paper == "sphere" for e in rp.select(rp.EXPERIMENTS, ["sphere"]))
+    assert {c.experiment for c in cl.CLAIMS} <= set(names)
+    parser = build_parser()
+    for e in cl.EXPERIMENTS:
+        assert e.optional or rp.command_exists(e.command, parser), e.name
+    assert not rp.command_exists(("experiment", "no-such-experiment"), parser)
+    assert len(rp.select(cl.EXPERIMENTS, ["equilibria"])) == 4
+    assert all(e.paper == "sphere" for e in rp.select(cl.EXPERIMENTS, ["sphere"]))
     with pytest.raises(ValueError, match="unknown experiment"):
-        rp.select(rp.EXPERIMENTS, ["bogus"])
+        rp.select(cl.EXPERIMENTS, ["bogus"])
 
 
 def test_report_has_a_row_for_every_claim():
-    runs = {e.name: rp.Run(e, "failed", ["x"], reason="exit code 1\nboom") for e in rp.EXPERIMENTS}
-    rows = rp.judge_all(rp.CLAIMS, runs)
+    runs = {e.name: rp.Run(e, "failed", ["x"], reason="exit code 1\nboom") for e in cl.EXPERIMENTS}
+    rows = rp.judge_all(cl.CLAIMS, runs)
     md = rp.report_markdown(rows, list(runs.values()), {"profile": "quick"})
     table = md.split("## Claims")[1].split("## Experiments")[0]
     body = [ln for ln in table.splitlines() if ln.startswith("| ") and "paper's claim" not in ln]
-    assert len(body) == len(rp.CLAIMS)
-    for c in rp.CLAIMS:
+    assert len(body) == len(cl.CLAIMS)
+    for c in cl.CLAIMS:
         assert rp._cell(c.claim) in table and rp._cell(c.where) in table
-    assert md.count("### Failed:") == len(rp.EXPERIMENTS) and "boom" in md
+    assert md.count("### Failed:") == len(cl.EXPERIMENTS) and "boom" in md
 
 
 def test_failing_experiment_is_reported_and_the_others_still_run(tmp_path):
-    good = next(e for e in rp.EXPERIMENTS if e.name == "equilibria-setup1")
-    broken = rp.Experiment("broken", "magnetic", "nothing", ("experiment", "no-such-experiment"))
-    later = rp.Experiment("later", "sphere", "Figs. 13-15", ("experiment", "not-written-yet"),
+    good = next(e for e in cl.EXPERIMENTS if e.name == "equilibria-setup1")
+    broken = cl.Experiment("broken", "magnetic", "nothing", ("experiment", "no-such-experiment"))
+    later = cl.Experiment("later", "sphere", "Figs. 13-15", ("experiment", "not-written-yet"),
                           optional="Figs. 13-15, not written yet")
-    rc, summary = rp.reproduce(tmp_path, experiments=[broken, good, later],
+    rc, summary = rp.reproduce(tmp_path, build_parser(), experiments=[broken, good, later],
                                claims=claims_of("equilibria-setup1"), progress=False)
     assert rc == 1
     assert summary["experiments"] == {"run": ["equilibria-setup1"], "failed": ["broken"],

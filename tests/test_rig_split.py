@@ -17,7 +17,7 @@ from test_replay_controller import library  # noqa: E402,F401  (fixture)
 
 from kickcatch_ros.bag import Bag  # noqa: E402
 from kickcatch_ros.launch import Graph  # noqa: E402
-from kickcatch_ros.ros.replayer_node import header_stamp_ns  # noqa: E402
+from kickcatch_ros.ros.topics import header_stamp_ns  # noqa: E402
 
 pytestmark = pytest.mark.ros
 # RFC 2544's benchmarking range, used only inside this test's own namespaces

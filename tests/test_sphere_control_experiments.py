@@ -66,7 +66,7 @@ def test_reference_eq64_starts_at_a_max_and_closes_its_circle():
 
 
 def test_setpoint_command_prints_json_and_writes_figures(tmp_path, table):
-    res = subprocess.run([sys.executable, "-m", "kickcatch_ros.cli", "experiment", "sphere-setpoint",
+    res = subprocess.run([sys.executable, "-m", "kickcatch_ros.app.cli", "experiment", "sphere-setpoint",
                           "--duration", "1.0", "--prelearn", "2.0", "--phi-min", "0.05",
                           "--mismatch", "12", "--out", str(tmp_path), "--json", "--quiet"],
                          capture_output=True, text=True, timeout=600)

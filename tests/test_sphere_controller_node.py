@@ -30,7 +30,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from ros_helpers import DEEP, Spinner, wait_until  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from kickcatch_ros.launch import GRAPHS, Graph, node_args  # noqa: E402
+from kickcatch_ros import actuators  # noqa: E402
+from kickcatch_ros.launch import Graph, node_args  # noqa: E402
 from kickcatch_ros.ros import sphere_plant_node  # noqa: E402
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
 from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
@@ -91,17 +92,17 @@ def start_nodes(g: Graph, params: dict, which=("sphere_controller", "plant_simul
 
     ``before_plant()`` (a readiness check) runs before the plant is started.
     """
-    spec = {n[0]: n for n in GRAPHS["sphere"]}
+    sphere = actuators.get("sphere")
     started = {}
     for name in which:
-        node_name, exe, own, *fixed = spec[name]
-        if name == "plant_simulator" and before_plant is not None:
+        node = sphere.node(name)
+        if node.plant and before_plant is not None:
             before_plant()
-        ov = [*(fixed[0] if fixed else ()), *overrides(params)]
-        ov.append(f"clock_mode:={'lockstep' if lockstep else 'realtime'}"
-                  if node_name == "plant_simulator"
+        ov = [*node.fixed, *overrides(params)]
+        ov.append(f"clock_mode:={'lockstep' if lockstep else 'realtime'}" if node.plant
                   else f"use_sim_time:={'true' if lockstep else 'false'}")
-        started[name] = g.start(node_name, exe, node_args("sphere", own, g.env, (), ov))
+        started[name] = g.start(node.name, node.executable,
+                                node_args("sphere", node.params, g.env, (), ov))
     return started
 
 

@@ -12,8 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from kickcatch_ros.sphere import cli
+from kickcatch_ros.app import sphere_cli as cli
 from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere import primitives as pr
 from kickcatch_ros.sphere.params import load_sphere
 
@@ -49,8 +50,9 @@ def test_kick_from_zero_turns_the_normal_along_its_diagonal(p):
     # action 0 (35 V on beams 1-2, 80 V on 3-4): the -45 deg line of Fig. 6a
     assert r0["direction_deg"] == pytest.approx(315.0, abs=0.1)
     assert r0["dn"][0] > 0 > r0["dn"][1]
-    assert 0.3 < r0["width_deg"] < 1.0                     # paper 0.54 deg, model ~0.63 deg
-    assert r0["settle_ms"] is not None and 40.0 < r0["settle_ms"] < ex.WINDOW_S * 1e3
+    # paper 0.54 deg; the model 0.635 deg (README table), settled after 72 ms: pinned
+    assert r0["width_deg"] == pytest.approx(0.635, rel=0.01)
+    assert r0["settle_ms"] == pytest.approx(72.0, abs=2.0)
     # action 2 (half a turn): the opposite diagonal, same width
     assert r2["direction_deg"] == pytest.approx(135.0, abs=0.1)
     assert r2["dn"] == pytest.approx([-d for d in r0["dn"]], abs=1e-6)
@@ -66,19 +68,19 @@ def test_offset_symmetry_mapping_holds(p):
     # integration error (~1e-6 of normal units, against |dn| ~ 1e-2)
     assert sym["max_error"] < 1e-5 and len(sym["cases"]) == 4
     table = {"points": [entry]}
-    v, beam = ex.offset_lookup(table, ex.mirror_normal(n0))
+    v, beam = ex.offset_lookup(table, geo.mirror_normal(n0))
     assert (v, beam) == (entry["v_off"], 1)
     assert ex.offset_lookup(table, n0) == (entry["v_off"], 0)
 
 
 def test_normal_mappings_are_the_fig7_group():
     n = np.array([0.13, -0.04])
-    assert ex.rotate_normal(ex.rotate_normal(n, 1), 3) == pytest.approx(n)
-    assert ex.mirror_normal(ex.mirror_normal(n)) == pytest.approx(n)
-    assert ex.in_sector(n) != ex.in_sector(ex.mirror_normal(n))
+    assert geo.rotate_normal(geo.rotate_normal(n, 1), 3) == pytest.approx(n)
+    assert geo.mirror_normal(geo.mirror_normal(n)) == pytest.approx(n)
+    assert geo.in_sector(n) != geo.in_sector(geo.mirror_normal(n))
     for a in range(4):
-        assert ex.action_sigma_deg(a) == pytest.approx((315.0 - 90.0 * a) % 360.0)
-    assert ex.surface_normal_xy(np.array([*ex.angles_from_normal(n), 0.0])) == pytest.approx(n)
+        assert geo.action_sigma_deg(a) == pytest.approx((315.0 - 90.0 * a) % 360.0)
+    assert ex.surface_normal_xy(np.array([*geo.angles_from_normal(n), 0.0])) == pytest.approx(n)
 
 
 # --- primitives and the discrete model ------------------------------------------------------------
@@ -127,10 +129,10 @@ def test_discrete_model_interpolates_linear_tables_exactly():
     m = pr.DiscreteSphereModel(axis, u, delta)
     n, uk = np.array([0.11, -0.07]), 0.8
     assert m.delta_n(n, 0, uk) == pytest.approx([0.01 * uk + 0.02 * n[0], -0.01 * uk + 0.03 * n[1]])
-    q = ex.rotate_normal(n, -1)                               # action 1 = action 0 turned
+    q = geo.rotate_normal(n, -1)                              # action 1 = action 0 turned
     d0 = [0.01 * uk + 0.02 * q[0], -0.01 * uk + 0.03 * q[1]]
-    assert m.delta_n(n, 1, uk) == pytest.approx(ex.rotate_normal(d0, 1))
-    ab = m.step(ex.angles_from_normal(n), 1, uk, angles=True)
+    assert m.delta_n(n, 1, uk) == pytest.approx(geo.rotate_normal(d0, 1))
+    ab = m.step(geo.angles_from_normal(n), 1, uk, angles=True)
     assert ex.surface_normal_xy(np.array([*ab, 0.0])) == pytest.approx(m.step(n, 1, uk))
 
 
@@ -151,7 +153,7 @@ def test_primitive_cache_resumes_without_recomputing(p, tmp_path):
     assert third["computed"] == [] and third["skipped"] == 6
     m = pr.DiscreteSphereModel.from_file(third["npz"])
     # outside the sector the table holds the mirrored sector result (Fig. 7a)
-    assert m.delta[0, 0, 1] == pytest.approx(ex.mirror_normal(m.delta[1, 1, 1]))
+    assert m.delta[0, 0, 1] == pytest.approx(geo.mirror_normal(m.delta[1, 1, 1]))
     assert not np.isnan(m.delta).any()
 
 

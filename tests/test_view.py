@@ -39,7 +39,8 @@ from ros_helpers import wait_until
 
 from kickcatch_ros import contract
 from kickcatch_ros.launch import Graph, node_args
-from kickcatch_ros.ros.view_node import layout_path, message_class
+from kickcatch_ros.ros.topics import message_class
+from kickcatch_ros.ros.view_node import layout_path
 
 pytestmark = pytest.mark.ros
 KICKCATCH = sys.prefix + "/bin/kickcatch"

@@ -17,6 +17,7 @@ Each figure is written as PDF and PNG (300 dpi), single-column size.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -96,16 +97,43 @@ def plot_magnetic(bag: Bag, out_dir: Path) -> dict:
             "topics": [t for t in (pos, cur) if t]}
 
 
+class _Plan(NamedTuple):
+    """What the figure draws of a ReferenceTrajectory: times s, positions m, currents A."""
+
+    t: np.ndarray          # (N,)
+    z: np.ndarray          # (N,)
+    i_pred: np.ndarray     # (N, n_coils)
+
+
+def _plan_from_msg(msg) -> _Plan:
+    """A decoded kickcatch_interfaces/ReferenceTrajectory as arrays; ValueError if the fields
+    do not make a trajectory (the checks of kickcatch_ros.magnetic.trajectory.Trajectory)."""
+    n_coils = int(msg.n_coils)
+    t = np.asarray(msg.time, dtype=float)
+    cur = np.asarray(msg.current, dtype=float)
+    if n_coils < 1 or cur.size != n_coils * len(t):
+        raise ValueError(f"trajectory has {cur.size} currents for {len(t)} samples x "
+                         f"{n_coils} coils")
+    fields = {k: np.asarray(getattr(msg, k), dtype=float)
+              for k in ("position", "velocity", "acceleration", "jerk")}
+    if any(np.shape(v) != t.shape for v in fields.values()):
+        raise ValueError(f"trajectory fields must have {len(t)} samples")
+    if len(t) < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError("trajectory needs at least two increasing sample times")
+    if not all(np.all(np.isfinite(v)) for v in (t, cur, *fields.values())):
+        raise ValueError("trajectory fields are not finite")
+    return _Plan(t, fields["position"], cur.reshape(len(t), n_coils))
+
+
 def _plans(bag: Bag, topic: str | None) -> list:
-    """[(t_track s, Trajectory)] of each executed plan in the bag (none without the topic)."""
+    """[(t_track s, _Plan)] of each executed plan in the bag (none without the topic)."""
     if topic is None:
         return []
-    from kickcatch_ros.ros.convert import trajectory_from_msg
     out = []
     for m in bag.messages([topic]):
         msg = bag.decode(m)
         try:
-            out.append((_stamp_s(msg), trajectory_from_msg(msg)))
+            out.append((_stamp_s(msg), _plan_from_msg(msg)))
         except ValueError:
             continue            # a malformed plan is left out of the figure, not fatal
     return out

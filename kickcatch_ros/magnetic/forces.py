@@ -43,6 +43,7 @@ from scipy.constants import mu_0
 from scipy.interpolate import CubicSpline
 
 from kickcatch_ros.magnetic.params import MagneticActuator
+from kickcatch_ros.rig import default_cache_dir  # noqa: F401  (also this module's API)
 
 log = logging.getLogger(__name__)
 
@@ -137,14 +138,6 @@ def compute_force_tables(act: MagneticActuator, z: np.ndarray | None = None, met
 
 
 # ----------------------------------------------------------------------------- cache
-
-def default_cache_dir() -> Path:
-    """$KICKCATCH_CACHE_DIR, else $XDG_CACHE_HOME/kickcatch_ros, else ~/.cache/kickcatch_ros."""
-    if os.environ.get("KICKCATCH_CACHE_DIR"):
-        return Path(os.environ["KICKCATCH_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "kickcatch_ros"
-
 
 def cache_path(act: MagneticActuator, cache_dir: str | Path | None = None) -> Path:
     """Cache file of ``act``'s tables: ``cache_dir / forces_<magnet_key>.npz``."""

@@ -11,38 +11,29 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
-from kickcatch_ros.contract import COMMAND_DELAY_SAMPLES, KICK_MAX_LEAD_S
+from kickcatch_ros.contract import KICK_MAX_LEAD_S, MAGNETIC_RATE_HZ
 from kickcatch_ros.magnetic import model
 from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.magnetic.piezo import KickWaveform, SampledWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper, StepperError
-from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SampledSettings, SettingsError, validated
+from kickcatch_ros.rig import SAMPLING_SPECS, Status
+from kickcatch_ros.settings import ParamSpec, SampledSettings, SettingsError, validated
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("actuator", "str", "which rig this plant emulates (one per process)",
-              choices=("magnetic", "sphere"), default="magnetic"),
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
     ParamSpec("sample_rate_hz", "float", "Hz, sensor and command sample rate", 1000.0, 20000.0,
-              default=2000.0),
-    ParamSpec("clock_mode", "str", "realtime or lockstep", choices=("realtime", "lockstep"),
-              default="lockstep"),
+              default=MAGNETIC_RATE_HZ),
     ParamSpec("seed", "int", "seed of sensor noise and kick scatter", 0, 2**31 - 1, default=1),
     ParamSpec("initial_state", "str", "rest or equilibriumN", default="rest"),
     ParamSpec("cmd_timeout_s", "float", "s, command watchdog (plant time)", 1e-4, 10.0,
               default=0.01),
     ParamSpec("stale_command_s", "float", "s, oldest accepted command stamp (realtime)", 1e-4,
               10.0, default=0.005),
-    ParamSpec("command_delay_samples", "int", "samples from the sample a command answers to "
-              "the sample it is applied from (realtime)", 1, 4, default=COMMAND_DELAY_SAMPLES),
-    ParamSpec("lockstep.handshake_timeout_s", "float", "s wall, wait for a sample's command, "
-              "then it is lost (the run is no longer reproducible)", 1e-3, 60.0, default=5.0),
-    ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
-              default=True),
     ParamSpec("sensors.position_noise_m", "float", "m, 1-sigma position noise", 0.0, 1e-3,
               default=2e-6),
     ParamSpec("sensors.position_resolution_m", "float", "m, position quantisation (0 = none)",
@@ -55,12 +46,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               default=0),
     ParamSpec("kick.scatter_rel", "float", "1-sigma relative scatter of the effective kick",
               0.0, 1.0, default=0.02),
-    ParamSpec("publish_ground_truth", "bool", "publish the ground-truth state", default=True),
-    ParamSpec("executor", "str", "rclpy executor: events (rclpy.experimental) or default",
-              choices=("events", "default"), default="events"),
-    ParamSpec("diagnostics_period_s", "float", "s, diagnostics period (plant time)", 1e-3,
-              100.0, default=0.1),
-    *PROCESS_SPECS,
+    *SAMPLING_SPECS,
 )
 
 
@@ -120,17 +106,154 @@ class Truth:
     energy: float           # J, model.energy
 
 
-@dataclass
-class Status:
-    """One diagnostic entry: level 0 OK, 1 WARN, 2 ERROR."""
 
-    name: str
-    level: int
-    message: str
-    values: dict[str, str] = field(default_factory=dict)
+class CommandRules:
+    """The contract's rules for the commands of a magnetic rig (msg_schemas/README.md).
+
+    Shared by the simulator's core (:class:`MagneticPlant`) and a rig driver's
+    (:class:`kickcatch_ros.magnetic.device.DeviceCore`), so the two cannot drift apart:
+    coil commands checked on arrival (length, finite values, age; saturated and counted),
+    the watchdog, kicks checked and saturated, and the ``commands`` diagnostic entry.
+
+    A core using it has ``settings`` (``stale_command_s``, ``cmd_timeout_s``), ``stats``
+    (:class:`CommandStats`), plant time ``t`` (s), ``fault`` (None, or why it holds a safe
+    state) and the limits ``n_coils``, ``coil_u_max`` (V), ``kick_u_max`` (V) and
+    ``kick_taus`` ((tau1, tau2), s, of a kick given by its peak only). It calls
+    :meth:`_reset_commands` on (re)start and :meth:`_watchdog` once per sample, before
+    stepping over it; it may override :meth:`_kick_scale` (the effective kick's scatter)
+    and :meth:`_kick_refusal` (a waveform it cannot produce).
+    """
+
+    def _reset_commands(self) -> None:
+        """No command yet: coils at 0 V, watchdog idle."""
+        self.u_cmd = np.zeros(self.n_coils)
+        self.u_applied = np.zeros(self.n_coils)
+        self.last_cmd_t = -math.inf
+        self.watchdog_active = False
+
+    def command_coils(self, voltage: Any, age_s: float = 0.0) -> str | None:
+        """Take a coil-voltage command; return None if accepted, else the reason.
+
+        ``voltage`` (V) must have one finite entry per coil; ``age_s`` is how
+        old its stamp is (s, plant clock). Out-of-range values are saturated
+        at +-max_voltage and counted, not rejected.
+        """
+        u, reason = self.check_coils(voltage, age_s)
+        if reason is None:
+            self.apply_coils(u)
+        return reason
+
+    def check_coils(self, voltage: Any, age_s: float) -> tuple[np.ndarray | None, str | None]:
+        """Validate a command on arrival: (saturated voltages (n,) V, None) or (None, reason).
+
+        Rejections and saturations are counted here; :meth:`apply_coils` applies it
+        (at once in lock-step, at its sample in real time)."""
+        u = np.asarray(voltage, dtype=float).ravel()
+        if u.shape != (self.n_coils,):
+            self.stats.rejected_length += 1
+            return None, f"expected {self.n_coils} voltages, got {u.size}"
+        if not np.all(np.isfinite(u)):
+            self.stats.rejected_nonfinite += 1
+            return None, "non-finite voltage"
+        if not math.isfinite(age_s) or age_s > self.settings["stale_command_s"]:
+            self.stats.rejected_stale += 1
+            return None, f"stale command ({age_s * 1e3:.3f} ms old)"
+        lim = self.coil_u_max
+        if np.any(np.abs(u) > lim):
+            self.stats.saturated += 1
+        return np.clip(u, -lim, lim), None
+
+    def apply_coils(self, u: np.ndarray) -> None:
+        """Hold checked voltages ``u`` (n,) V from now on; feeds the watchdog."""
+        self.u_cmd = u
+        self.last_cmd_t = self.t
+        self.stats.accepted += 1
+
+    def note_lost_command(self) -> None:
+        """A lock-step handshake timed out: the held command stays, the loss counts."""
+        self.stats.lost += 1
+
+    def _watchdog(self) -> np.ndarray:
+        """The coil voltages (n,) V to hold over this sample: the held command, or 0 V once
+        no command was applied for ``cmd_timeout_s`` (a trip is counted) or in a fault."""
+        expired = self.t - self.last_cmd_t > self.settings["cmd_timeout_s"] + 1e-12
+        if expired and math.isfinite(self.last_cmd_t) and not self.watchdog_active:
+            self.stats.watchdog_trips += 1
+        self.watchdog_active = expired and math.isfinite(self.last_cmd_t)
+        self.u_applied = np.zeros_like(self.u_cmd) if (expired or self.fault) else self.u_cmd
+        return self.u_applied
+
+    def _kick_scale(self) -> float:
+        """Factor of the effective kick (1: the kick as commanded)."""
+        return 1.0
+
+    def _kick_refusal(self, kick: KickWaveform | SampledWaveform) -> str | None:
+        """Why this rig cannot produce ``kick``, or None."""
+        return None
+
+    def command_kick(self, kick: KickWaveform | SampledWaveform | None = None, *,
+                     peak_voltage: float | None = None, samples: Any = None,
+                     sample_period: float | None = None, start_time: float | None = None
+                     ) -> str | None:
+        """Schedule a piezo kick; return None if accepted, else the reason.
+
+        Give either ``peak_voltage`` (eq. 14 with the configured tau1, tau2) or
+        ``samples`` (V) with ``sample_period`` (s). ``start_time`` (plant time,
+        s) defaults to the start of the next sample. Voltages are saturated to
+        [0, U_max] after the seeded scatter has scaled the effective kick. A kick may
+        start at most ``KICK_MAX_LEAD_S`` ahead of plant time.
+        """
+        start = self.t if start_time is None or start_time < self.t else float(start_time)
+        scale = self._kick_scale()
+        u_max = self.kick_u_max
+        try:
+            if kick is None and peak_voltage is not None:
+                tau1, tau2 = self.kick_taus
+                kick = KickWaveform(float(peak_voltage), tau1, tau2, start)
+            elif kick is None and samples is not None:
+                kick = SampledWaveform(tuple(np.ravel(samples)), float(sample_period), start)
+            if kick is None:
+                raise ValueError("no waveform given")
+            refusal = self._kick_refusal(kick)
+            if refusal is not None:
+                raise ValueError(refusal)
+            if isinstance(kick, KickWaveform):
+                u_p = kick.U_p * max(scale, 0.0)
+                sat = not 0.0 <= u_p <= u_max
+                kick = KickWaveform(min(max(u_p, 0.0), u_max), kick.tau1, kick.tau2,
+                                    kick.t_start)
+            else:
+                arr = kick.array * max(scale, 0.0)
+                sat = bool(np.any((arr < 0.0) | (arr > u_max)))
+                kick = SampledWaveform(tuple(np.clip(arr, 0.0, u_max)), kick.dt, kick.t_start)
+            if not kick.t_start <= self.t + KICK_MAX_LEAD_S:
+                raise ValueError(f"starts {kick.t_start - self.t:g} s ahead of plant time "
+                                 f"(at most {KICK_MAX_LEAD_S:g} s)")
+        except (TypeError, ValueError) as exc:
+            self.stats.kicks_rejected += 1
+            return f"invalid kick: {exc}"
+        self.stats.kicks_saturated += int(sat)
+        self.stats.kicks_accepted += 1
+        self.kick = kick
+        return None
+
+    def command_status(self) -> Status:
+        """The ``commands`` diagnostic entry: counters, watchdog, rejections."""
+        st = self.stats
+        counts = {k: str(v) for k, v in vars(st).items()}
+        if self.watchdog_active:
+            return Status("commands", 2, f"watchdog: no valid coil command for "
+                          f"{self.t - self.last_cmd_t:.4f} s, coils at 0 V", counts)
+        if not math.isfinite(self.last_cmd_t):
+            return Status("commands", 1, "waiting for the first coil command, coils at 0 V",
+                          counts)
+        if st.rejected or st.lost or st.saturated or st.kicks_rejected or st.kicks_saturated:
+            return Status("commands", 1, f"{st.rejected} rejected, {st.lost} lost, "
+                          f"{st.saturated} saturated commands", counts)
+        return Status("commands", 0, "ok", counts)
 
 
-class MagneticPlant:
+class MagneticPlant(CommandRules):
     """The emulated rig: physics plus sensors, actuator limits and safety."""
 
     def __init__(self, act: MagneticActuator, forces: Any, settings: PlantSettings):
@@ -176,10 +299,7 @@ class MagneticPlant:
         self.x = x
         self.k = 0 if not hasattr(self, "k") else self.k
         self.t = self.k * self.dt
-        self.u_cmd = np.zeros(self.act.n_coils)
-        self.u_applied = np.zeros(self.act.n_coils)
-        self.last_cmd_t = -math.inf
-        self.watchdog_active = False
+        self._reset_commands()
         self.kick: KickWaveform | SampledWaveform | None = None
         self.fault: str | None = None
         self._delay: deque[Measurement] = deque(maxlen=self.settings["sensors.latency_samples"] + 1)
@@ -191,89 +311,26 @@ class MagneticPlant:
         return float(self.x[0])
 
     # -------------------------------------------------------------- commands
-    def command_coils(self, voltage: Any, age_s: float = 0.0) -> str | None:
-        """Take a coil-voltage command; return None if accepted, else the reason.
+    # (checked and applied by CommandRules; these are the emulated rig's limits)
+    @property
+    def n_coils(self) -> int:
+        return self.act.n_coils
 
-        ``voltage`` (V) must have one finite entry per coil; ``age_s`` is how
-        old its stamp is (s, plant clock). Out-of-range values are saturated
-        at +-max_voltage and counted, not rejected.
-        """
-        u, reason = self.check_coils(voltage, age_s)
-        if reason is None:
-            self.apply_coils(u)
-        return reason
+    @property
+    def coil_u_max(self) -> float:
+        return self.act.coil_u_max
 
-    def check_coils(self, voltage: Any, age_s: float) -> tuple[np.ndarray | None, str | None]:
-        """Validate a command on arrival: (saturated voltages (n,) V, None) or (None, reason).
+    @property
+    def kick_u_max(self) -> float:
+        return self.act.piezo_U_max
 
-        Rejections and saturations are counted here; :meth:`apply_coils` applies it
-        (at once in lock-step, at its sample in real time)."""
-        u = np.asarray(voltage, dtype=float).ravel()
-        if u.shape != (self.act.n_coils,):
-            self.stats.rejected_length += 1
-            return None, f"expected {self.act.n_coils} voltages, got {u.size}"
-        if not np.all(np.isfinite(u)):
-            self.stats.rejected_nonfinite += 1
-            return None, "non-finite voltage"
-        if not math.isfinite(age_s) or age_s > self.settings["stale_command_s"]:
-            self.stats.rejected_stale += 1
-            return None, f"stale command ({age_s * 1e3:.3f} ms old)"
-        lim = self.act.coil_u_max
-        if np.any(np.abs(u) > lim):
-            self.stats.saturated += 1
-        return np.clip(u, -lim, lim), None
+    @property
+    def kick_taus(self) -> tuple[float, float]:
+        return self.act.tau1, self.act.tau2
 
-    def apply_coils(self, u: np.ndarray) -> None:
-        """Hold checked voltages ``u`` (n,) V from now on; feeds the watchdog."""
-        self.u_cmd = u
-        self.last_cmd_t = self.t
-        self.stats.accepted += 1
-
-    def note_lost_command(self) -> None:
-        """A lock-step handshake timed out: the held command stays, the loss counts."""
-        self.stats.lost += 1
-
-    def command_kick(self, kick: KickWaveform | SampledWaveform | None = None, *,
-                     peak_voltage: float | None = None, samples: Any = None,
-                     sample_period: float | None = None, start_time: float | None = None
-                     ) -> str | None:
-        """Schedule a piezo kick; return None if accepted, else the reason.
-
-        Give either ``peak_voltage`` (eq. 14 with the configured tau1, tau2) or
-        ``samples`` (V) with ``sample_period`` (s). ``start_time`` (plant time,
-        s) defaults to the start of the next sample. Voltages are saturated to
-        [0, U_max] after the seeded scatter has scaled the effective kick. A kick may
-        start at most ``KICK_MAX_LEAD_S`` ahead of plant time.
-        """
-        start = self.t if start_time is None or start_time < self.t else float(start_time)
-        scale = 1.0 + self.settings["kick.scatter_rel"] * self.kick_rng.standard_normal()
-        u_max = self.act.piezo_U_max
-        try:
-            if kick is None and peak_voltage is not None:
-                kick = KickWaveform(float(peak_voltage), self.act.tau1, self.act.tau2, start)
-            elif kick is None and samples is not None:
-                kick = SampledWaveform(tuple(np.ravel(samples)), float(sample_period), start)
-            if kick is None:
-                raise ValueError("no waveform given")
-            if isinstance(kick, KickWaveform):
-                u_p = kick.U_p * max(scale, 0.0)
-                sat = not 0.0 <= u_p <= u_max
-                kick = KickWaveform(min(max(u_p, 0.0), u_max), kick.tau1, kick.tau2,
-                                    kick.t_start)
-            else:
-                arr = kick.array * max(scale, 0.0)
-                sat = bool(np.any((arr < 0.0) | (arr > u_max)))
-                kick = SampledWaveform(tuple(np.clip(arr, 0.0, u_max)), kick.dt, kick.t_start)
-            if not kick.t_start <= self.t + KICK_MAX_LEAD_S:
-                raise ValueError(f"starts {kick.t_start - self.t:g} s ahead of plant time "
-                                 f"(at most {KICK_MAX_LEAD_S:g} s)")
-        except (TypeError, ValueError) as exc:
-            self.stats.kicks_rejected += 1
-            return f"invalid kick: {exc}"
-        self.stats.kicks_saturated += int(sat)
-        self.stats.kicks_accepted += 1
-        self.kick = kick
-        return None
+    def _kick_scale(self) -> float:
+        """The seeded scatter of the effective kick (drawn for every kick command)."""
+        return 1.0 + self.settings["kick.scatter_rel"] * self.kick_rng.standard_normal()
 
     # ---------------------------------------------------------------- sensors
     def measure(self) -> Measurement:
@@ -299,11 +356,7 @@ class MagneticPlant:
     # ---------------------------------------------------------------- physics
     def advance(self) -> None:
         """Step the physics over one sample with the held command (watchdog applied)."""
-        expired = self.t - self.last_cmd_t > self.settings["cmd_timeout_s"] + 1e-12
-        if expired and math.isfinite(self.last_cmd_t) and not self.watchdog_active:
-            self.stats.watchdog_trips += 1
-        self.watchdog_active = expired and math.isfinite(self.last_cmd_t)
-        self.u_applied = np.zeros_like(self.u_cmd) if (expired or self.fault) else self.u_cmd
+        self._watchdog()
         if self.fault is None:
             kick = None if self.kick is None or self.kick.end_time <= self.t else self.kick
             try:
@@ -329,18 +382,7 @@ class MagneticPlant:
     # ------------------------------------------------------------ diagnostics
     def status(self) -> list[Status]:
         """Diagnostic entries: commands/watchdog and integrator."""
-        st = self.stats
-        counts = {k: str(v) for k, v in vars(st).items()}
-        if self.watchdog_active:
-            cmd = Status("commands", 2, f"watchdog: no valid coil command for "
-                         f"{self.t - self.last_cmd_t:.4f} s, coils at 0 V", counts)
-        elif not math.isfinite(self.last_cmd_t):
-            cmd = Status("commands", 1, "waiting for the first coil command, coils at 0 V", counts)
-        elif st.rejected or st.lost or st.saturated or st.kicks_rejected or st.kicks_saturated:
-            cmd = Status("commands", 1, f"{st.rejected} rejected, {st.lost} lost, "
-                         f"{st.saturated} saturated commands", counts)
-        else:
-            cmd = Status("commands", 0, "ok", counts)
+        cmd = self.command_status()
         integ = (Status("integrator", 2, f"holding a safe state: {self.fault}")
                  if self.fault else Status("integrator", 0, "ok"))
         integ.values = {"t": f"{self.t:.6f}", "z": f"{self.x[0]:.6e}"}

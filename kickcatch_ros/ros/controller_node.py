@@ -40,9 +40,11 @@ from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, MAX_COMMAND_DEL
                                                ControllerSettings, MagneticController)
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
+from kickcatch_ros.magnetic.kick import Kick
 from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
-from kickcatch_ros.ros.convert import (from_msg_time, to_msg_time, trajectory_from_msg,
+from kickcatch_ros.ros.convert import (from_msg_time, kick_from_goal, kick_to_field,
+                                       kick_to_plan_request, to_msg_time, trajectory_from_msg,
                                        trajectory_to_msg)
 from kickcatch_ros import contract
 from kickcatch_ros.contract import DIAGNOSTICS
@@ -61,8 +63,10 @@ GOAL_MAX_AGE_S = 1.0       # s of plant time: an older latched goal is dropped, 
 PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
 SPECS = (
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
-    ParamSpec("sample_rate_hz", "float", "Hz, control rate = the plant's sample rate", 1000.0,
-              20000.0, default=2000.0),
+    # the rig owns the rate (contract.MAGNETIC_RATE_HZ by default); set this only for a rig
+    # run at another rate: stamps off this grid stop the loop (_check_spacing)
+    ParamSpec("sample_rate_hz", "float", "Hz, control rate = the rig's sample rate", 1000.0,
+              20000.0, default=contract.MAGNETIC_RATE_HZ),
     ParamSpec("library_file", "str", "trajectory library (.npz); '' = plan every move",
               default=""),
     ParamSpec("planner_timeout_s", "float", "s wall, wait for the planner service, and again "
@@ -115,7 +119,7 @@ class Move:
 
     goal_z: float
     t_start: float
-    kick_voltage: float
+    kick: Kick                    # none or volts (the result's kick_voltage: kick_to_field)
     t_final: float
     done: Future
     handle: object = None
@@ -340,7 +344,8 @@ class MagneticControllerNode(Node):
             return
         try:
             start, goal, goal_z = self._endpoints(msg.goal_index)
-            found = self._from_library(start, goal, msg.kick_voltage)
+            found = self._from_library(start, goal,
+                                       kick_from_goal(msg.kick_voltage, self.act.piezo_U_max))
             if found is None:
                 raise ValueError(f"no library entry for {start} -> {goal}")
         except ValueError as exc:
@@ -349,27 +354,27 @@ class MagneticControllerNode(Node):
             self.get_logger().error(f"goal topic: {exc}", throttle_duration_sec=1.0)
             return
         traj, kick = found
-        self.move = Move(goal_z=goal_z, t_start=ns * 1e-9, kick_voltage=kick or 0.0,
+        self.move = Move(goal_z=goal_z, t_start=ns * 1e-9, kick=kick,
                          t_final=traj.T_f, done=Future(), traj=traj,
-                         t_track=ns * 1e-9 + (self.ctrl.settings.t_kick if kick else 0.0))
+                         t_track=ns * 1e-9 + (self.ctrl.settings.t_kick if kick.is_volts else 0.0))
         self.ctrl.start(traj, kick)
         self._publish_plan(traj, kick, self.move.t_track)
         self.get_logger().info(f"move {start} -> {goal} from the goal topic")
 
-    def _publish_plan(self, traj, kick, t_track: float) -> None:
+    def _publish_plan(self, traj, kick: Kick, t_track: float) -> None:
         """The plan this move executes, stamped with the plant time tracking starts (s)."""
         msg = trajectory_to_msg(traj, kick)
         msg.header.stamp = to_msg_time(round(t_track * 1e9))
         self.pub_plan.publish(msg)
 
-    def _from_library(self, start, goal, kick_voltage: float):
-        """(Trajectory, kick volts or None) from the library, or None."""
+    def _from_library(self, start, goal, kick: Kick):
+        """(Trajectory, its Kick) from the library, or None. OPTIMISE_KICK (the goal's "as
+        planned") takes the library's kick."""
         for (s, g), traj in self.library.items():
             if _same(s, start) and _same(g, goal):
-                kick = traj.meta.get("kick_voltage") or None
-                if math.isfinite(kick_voltage) and kick_voltage != (kick or 0.0):
+                if not kick.is_optimise and kick != traj.kick:
                     return None  # another kick than the library's: it must be planned
-                return traj, kick
+                return traj, traj.kick
         return None
 
     def _publish_cmd(self, u, ns: int) -> None:
@@ -432,9 +437,10 @@ class MagneticControllerNode(Node):
         n = len(self.stable)
         if index != MoveTo.Goal.REST and not 0 <= index < n:
             return f"goal index {index} out of range (REST or 0..{n - 1})"
-        if not (math.isnan(v) or v == 0.0 or 0.0 < v <= self.act.piezo_U_max):
-            return (f"kick_voltage {v} V: NaN (as planned), 0 (no kick) or in "
-                    f"(0, {self.act.piezo_U_max:g}] V")
+        try:
+            kick_from_goal(v, self.act.piezo_U_max)
+        except ValueError as exc:
+            return str(exc)
         return ""
 
     def on_cancel(self, _goal_handle) -> CancelResponse:
@@ -462,7 +468,8 @@ class MagneticControllerNode(Node):
             if not await self._wait_for(lambda: self.steps > 0, FIRST_SAMPLE_WAIT_S, goal_handle):
                 raise RuntimeError(f"no sensor sample within {FIRST_SAMPLE_WAIT_S:g} s")
             start, goal, goal_z = self._endpoints(req.goal_index)
-            traj, kick = await self._trajectory(start, goal, req.kick_voltage, goal_handle)
+            kick = kick_from_goal(req.kick_voltage, self.act.piezo_U_max)
+            traj, kick = await self._trajectory(start, goal, kick, goal_handle)
         except Canceled:
             goal_handle.canceled()
             result.message = "canceled before the move started"
@@ -474,18 +481,18 @@ class MagneticControllerNode(Node):
             self.get_logger().error(f"MoveTo failed: {exc}")
             return result
         t_start = self._last_ns * 1e-9 + self.dt  # the move begins with the next sample
-        self.move = Move(goal_z=goal_z, t_start=t_start, kick_voltage=kick or 0.0,
+        self.move = Move(goal_z=goal_z, t_start=t_start, kick=kick,
                          t_final=traj.T_f, done=Future(), handle=goal_handle, traj=traj,
-                         t_track=t_start + (self.ctrl.settings.t_kick if kick else 0.0))
+                         t_track=t_start + (self.ctrl.settings.t_kick if kick.is_volts else 0.0))
         self.ctrl.start(traj, kick)
         self._publish_plan(traj, kick, self.move.t_track)
         self.get_logger().info(f"move {start} -> {goal}: T_f = {traj.T_f * 1e3:.1f} ms, "
-                               f"kick {kick or 0.0:.1f} V")
+                               f"kick {kick_to_field(kick):.1f} V")
         outcome = await self.move.done
         move, self.move = self.move, None
         z_final = move.z_final if math.isfinite(move.z_final) else self.z_hat
         result.final_position, result.final_error = z_final, z_final - goal_z
-        result.t_final, result.kick_voltage = traj.T_f, move.kick_voltage
+        result.t_final, result.kick_voltage = traj.T_f, kick_to_field(move.kick)
         t_end = move.t_end if math.isfinite(move.t_end) else self._last_ns * 1e-9
         result.settle_time, result.end_time = t_end - t_start, t_end
         result.current_integral, result.max_current = move.i2, move.i_max
@@ -511,12 +518,12 @@ class MagneticControllerNode(Node):
             raise ValueError("already at the goal")
         return here, goal, goal_z
 
-    async def _trajectory(self, start, goal, kick_voltage: float, handle):
-        """(Trajectory, kick volts or None) from the library, else from the planner.
+    async def _trajectory(self, start, goal, kick: Kick, handle):
+        """(Trajectory, its Kick: none or volts) from the library, else from the planner.
 
         Each wait (for the service, for its answer) lasts at most planner_timeout_s and
         ends early on a cancel (:class:`Canceled`)."""
-        found = self._from_library(start, goal, kick_voltage)
+        found = self._from_library(start, goal, kick)
         if found is not None:
             return found
         timeout = self.p["planner_timeout_s"]
@@ -526,11 +533,8 @@ class MagneticControllerNode(Node):
         req = PlanTrajectory.Request(start_index=self._index(start), start_height=math.nan,
                                      goal_index=self._index(goal), goal_height=math.nan,
                                      n_sigma=self.p["n_sigma"])
-        if start == "rest":
-            if math.isfinite(kick_voltage) and kick_voltage > 0:
-                req.kick_voltage = float(kick_voltage)
-            elif not math.isfinite(kick_voltage):
-                req.optimise_kick = True
+        if start == "rest":   # a kick starts only from the rest: elsewhere none is asked for
+            kick_to_plan_request(kick, req)
         call = self.plan_client.call_async(req)
         try:
             answered = await self._wait_for(call.done, timeout, handle)
@@ -542,8 +546,8 @@ class MagneticControllerNode(Node):
         res = call.result()
         if res is None or not res.success:
             raise RuntimeError(f"planner: {res.status if res else 'no answer'}")
-        kick = res.trajectory.kick_voltage or None
-        return trajectory_from_msg(res.trajectory, {"cost": res.cost}), kick
+        traj = trajectory_from_msg(res.trajectory, {"cost": res.cost})
+        return traj, traj.kick
 
     async def _wait_for(self, condition, timeout_s: float, handle) -> bool:
         """True once ``condition()`` holds, False after ``timeout_s`` of wall time;

@@ -236,14 +236,14 @@ class SampledPlantNode(Node):
         arr.header.stamp = stamp
         for st in self.plant.status():
             arr.status.append(DiagnosticStatus(
-                level=bytes([st.level]), name=f"plant_simulator: {st.name}", message=st.message,
+                level=bytes([st.level]), name=f"{self.get_name()}: {st.name}", message=st.message,
                 hardware_id=self.hardware_id,
                 values=[KeyValue(key=k, value=v) for k, v in st.values.items()]))
         timing = {"mode": self.settings["clock_mode"], **self.timing.values(),
                   "real_time_factor": f"{self.plant.t / max(time.monotonic() - self._wall0, 1e-9):.3f}"}
         level, message = self.timing.verdict()
         arr.status.append(DiagnosticStatus(
-            level=level, name="plant_simulator: timing", message=message,
+            level=level, name=f"{self.get_name()}: timing", message=message,
             hardware_id=self.hardware_id,
             values=[KeyValue(key=k, value=v) for k, v in timing.items()]))
         self.pub_diag.publish(arr)

@@ -2,7 +2,10 @@
 
 Thin layer over :class:`kickcatch_ros.magnetic.plant.MagneticPlant`: it
 turns messages into core calls and core results into messages. The topic
-contract is in msg_schemas/README.md. Two clock modes:
+contract is in msg_schemas/README.md. :class:`MagneticRigNode` is that layer
+for any core a factory gives it, so the rig driver
+(``kickcatch_ros.ros.magnetic_driver_node``) shares it; :class:`PlantSimulator`
+is it with the physics, plus ground truth, reset and lock-step. Two clock modes:
 
 - ``realtime``: a wall-clock timer at the sample rate; stamps are ROS time.
 - ``lockstep``: the plant is the only /clock publisher. For sample k it
@@ -13,6 +16,8 @@ contract is in msg_schemas/README.md. Two clock modes:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 import rclpy
@@ -22,8 +27,10 @@ from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, Magnetic
 from kickcatch_interfaces.srv import ResetPlant
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from kickcatch_ros import actuators
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.magnetic.plant import PLANT_SPECS, MagneticPlant, PlantSettings
@@ -37,33 +44,61 @@ from kickcatch_ros.ros.runner import run_node, spin
 PARAM_FILES = ("magnetic_actuator.yaml", "plant_simulator.yaml")
 
 
-class PlantSimulator(SampledPlantNode):
-    """ROS wrapper of the magnetic plant; see the module docstring."""
+@dataclass(frozen=True)
+class RigCore:
+    """What a core factory gives :class:`MagneticRigNode`.
+
+    ``core``: the sampled core (:class:`MagneticPlant`, or a driver's
+    :class:`kickcatch_ros.magnetic.device.DeviceCore`): ``k``, ``t``, ``measure``,
+    ``advance``, ``check_coils``, ``apply_coils``, ``command_kick``, ``kick``,
+    ``note_lost_command``, ``stats``, ``status``, ``_hold_safe``; ``settings``: its
+    validated parameters (the sampling ones of :class:`SampledPlantNode` among them);
+    ``hardware_id`` of its diagnostics; ``label``: how the start-up line names it.
+    """
+
+    core: Any
+    settings: Any
+    hardware_id: str
+    label: str
+
+
+# core_factory(node) declares the parameters it needs on ``node`` and builds the core
+CoreFactory = Callable[[Node], RigCore]
+
+
+class MagneticRigNode(SampledPlantNode):
+    """The magnetic rig's contract on the ROS graph, whatever the core behind it.
+
+    Publishes ``magnetic/position`` and ``magnetic/currents`` once per sample and takes
+    ``magnetic/cmd/coil_voltage`` and ``magnetic/cmd/piezo_kick``, turning messages into
+    core calls; the sample clock, the command verdicts and the diagnostics are
+    :class:`SampledPlantNode`'s. ``core_factory`` gives the core: :func:`simulator_core`
+    (the physics, :class:`PlantSimulator`) or a rig driver's device core
+    (``kickcatch_ros.ros.magnetic_driver_node``).
+    """
 
     command_name = "coil command"
 
-    def __init__(self, **node_kwargs):
-        super().__init__("plant_simulator", **node_kwargs)
-        defaults = rosparams.file_defaults(self.get_name(), PARAM_FILES)
-        flat = rosparams.declare(self, PLANT_SPECS, defaults, read_only=True)
-        flat |= rosparams.declare_magnetic(self, defaults)
-        self.settings = PlantSettings.from_flat(flat)
-        act = from_flat(flat, self.settings["setup"])
-        self.plant = MagneticPlant(act, load_forces(act), self.settings)
-        self.hardware_id = f"magnetic/{act.setup}"
+    def __init__(self, node_name: str, core_factory: CoreFactory, **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        rig = core_factory(self)
+        self.plant, self.settings, self.hardware_id = rig.core, rig.settings, rig.hardware_id
         self.setup_sampling()
 
         self._pos_msg, self._cur_msg = ProofMassPosition(), CoilCurrents()
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
         self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
-        self.pub_truth = (self.create_truth_publisher(MagneticState, TOPICS["truth"])
-                          if self.settings["publish_ground_truth"] else None)
+        self.setup_extras()
         self.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], self.on_coil_cmd, QOS)
         self.create_subscription(PiezoKickCommand, TOPICS["kick_cmd"], self.on_kick_cmd, QOS)
-        self.create_service(ResetPlant, TOPICS["reset"], self.on_reset)
-        self.get_logger().info(
-            f"{act.setup}: {act.n_coils} coils, {1e9 / self.dt_ns:.0f} Hz, "
-            f"{self.settings['clock_mode']}, seed {self.settings['seed']}")
+        self.get_logger().info(f"{rig.label}, {1e9 / self.dt_ns:.0f} Hz, "
+                               f"{self.settings['clock_mode']}{self.log_suffix()}")
+
+    def setup_extras(self) -> None:
+        """Publishers and services beyond the contract's shared ones (none here)."""
+
+    def log_suffix(self) -> str:
+        return ""
 
     # ------------------------------------------------------------- commands
     def on_coil_cmd(self, msg: CoilVoltageCommand) -> None:
@@ -100,6 +135,62 @@ class PlantSimulator(SampledPlantNode):
         else:
             self.get_logger().info(f"piezo kick at t = {self.plant.kick.t_start:.6f} s (received at t = {self.plant.t:.6f} s): {self.plant.kick}")
 
+    # -------------------------------------------------------------- samples
+    def publish_sample(self) -> None:
+        """Publish this sample's sensors (and clock, diagnostics, extras)."""
+        meas = self.plant.measure()
+        if not self.sample_is_finite(meas):
+            self.plant._hold_safe("non-finite measurement")
+            return
+        stamp = to_msg_time(self.stamp_ns())
+        self.publish_clock_and_diagnostics(stamp)
+        self._publish_sensors(stamp, meas)
+        self.publish_extras(stamp)
+
+    def sample_is_finite(self, meas) -> bool:
+        return math.isfinite(meas.position) and bool(np.all(np.isfinite(meas.currents)))
+
+    def publish_extras(self, stamp: Time) -> None:
+        """After a sample's sensors: what only this kind of rig publishes (nothing here)."""
+
+    def _publish_sensors(self, stamp: Time, meas) -> None:
+        """Position, then currents, of one sample (messages reused: no allocation per sample)."""
+        pos, cur = self._pos_msg, self._cur_msg
+        pos.header.stamp = cur.header.stamp = stamp
+        pos.position = meas.position
+        cur.current = meas.currents.tolist()
+        self.pub_pos.publish(pos)
+        self.pub_cur.publish(cur)
+
+
+def simulator_core(node: Node) -> RigCore:
+    """The simulator's core: :class:`MagneticPlant` from the plant-simulator parameters
+    and the actuator's physical ones (declared on ``node``)."""
+    defaults = rosparams.file_defaults(node.get_name(), PARAM_FILES)
+    flat = rosparams.declare(node, (actuators.ACTUATOR_SPEC, *PLANT_SPECS), defaults,
+                             read_only=True)
+    flat |= rosparams.declare_magnetic(node, defaults)
+    settings = PlantSettings.from_flat(flat)
+    act = from_flat(flat, settings["setup"])
+    return RigCore(MagneticPlant(act, load_forces(act), settings), settings,
+                   f"magnetic/{act.setup}", f"{act.setup}: {act.n_coils} coils")
+
+
+class PlantSimulator(MagneticRigNode):
+    """ROS wrapper of the magnetic plant; see the module docstring. Beyond the rig's
+    contract it offers what only a simulator can: ground truth, reset, lock-step."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("plant_simulator", simulator_core, **node_kwargs)
+
+    def setup_extras(self) -> None:
+        self.pub_truth = (self.create_truth_publisher(MagneticState, TOPICS["truth"])
+                          if self.settings["publish_ground_truth"] else None)
+        self.create_service(ResetPlant, TOPICS["reset"], self.on_reset)
+
+    def log_suffix(self) -> str:
+        return f", seed {self.settings['seed']}"
+
     def on_reset(self, req: ResetPlant.Request, res: ResetPlant.Response) -> ResetPlant.Response:
         self._events += 1
         modes = {ResetPlant.Request.REST: "rest", ResetPlant.Request.EQUILIBRIUM: "equilibrium"}
@@ -120,16 +211,10 @@ class PlantSimulator(SampledPlantNode):
         return res
 
     # -------------------------------------------------------------- samples
-    def publish_sample(self) -> None:
-        """Publish this sample's sensors (and truth, clock, diagnostics)."""
-        meas = self.plant.measure()
-        if not (math.isfinite(meas.position) and np.all(np.isfinite(meas.currents))
-                and np.all(np.isfinite(self.plant.x))):
-            self.plant._hold_safe("non-finite measurement")
-            return
-        stamp = to_msg_time(self.stamp_ns())
-        self.publish_clock_and_diagnostics(stamp)
-        self._publish_sensors(stamp, meas)
+    def sample_is_finite(self, meas) -> bool:
+        return super().sample_is_finite(meas) and bool(np.all(np.isfinite(self.plant.x)))
+
+    def publish_extras(self, stamp: Time) -> None:
         if self.truth_subscribed:
             self.pub_truth.publish(self.truth_msg(self.plant.truth(), stamp))
 
@@ -151,15 +236,6 @@ class PlantSimulator(SampledPlantNode):
         self.pub_clock.publish(Clock(clock=stamp))
         self._publish_sensors(stamp, self.plant._delay[0])
 
-    def _publish_sensors(self, stamp: Time, meas) -> None:
-        """Position, then currents, of one sample (messages reused: no allocation per sample)."""
-        pos, cur = self._pos_msg, self._cur_msg
-        pos.header.stamp = cur.header.stamp = stamp
-        pos.position = meas.position
-        cur.current = meas.currents.tolist()
-        self.pub_pos.publish(pos)
-        self.pub_cur.publish(cur)
-
 
 def _run(node: SampledPlantNode) -> int:
     # the events executor halves the per-sample cost of the lock-step loop (bench/)
@@ -172,20 +248,17 @@ def _run(node: SampledPlantNode) -> int:
 
 
 def make_plant_node(**node_kwargs) -> SampledPlantNode:
-    """The plant node of the ``actuator`` parameter: one rig per process."""
+    """The simulator node of the ``actuator`` parameter (the registry's ``plant_node``):
+    one rig per process."""
     probe = rclpy.create_node("plant_simulator", context=node_kwargs.get("context"),
                               parameter_overrides=node_kwargs.get("parameter_overrides"))
     try:
         defaults = rosparams.file_defaults("plant_simulator", ("plant_simulator.yaml",))
-        spec = next(s for s in PLANT_SPECS if s.name == "actuator")
-        actuator = rosparams.declare(probe, [spec], defaults)["actuator"]
+        actuator = rosparams.declare(probe, [actuators.ACTUATOR_SPEC], defaults)["actuator"]
     finally:
         probe.destroy_node()
-    spec.check(actuator)
-    if actuator == "sphere":
-        from kickcatch_ros.ros.sphere_plant_node import SpherePlantSimulator
-        return SpherePlantSimulator(**node_kwargs)
-    return PlantSimulator(**node_kwargs)
+    actuators.ACTUATOR_SPEC.check(actuator)
+    return actuators.load(actuators.get(actuator).plant_node)(**node_kwargs)
 
 
 def main(args=None) -> int:

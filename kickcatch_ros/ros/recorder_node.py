@@ -29,10 +29,8 @@ from the subscriptions by reception time, not through the executor.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import signal
-import struct
 import sys
 import time
 from datetime import datetime
@@ -45,14 +43,13 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                       ReliabilityPolicy)
 
 from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.bag.schemas import SchemaError
 from kickcatch_ros.bag.writer import BagWriter
 from kickcatch_ros.ros.params import declare
 from kickcatch_ros.ros.runner import parameter_error
+from kickcatch_ros.ros.topics import clock_ns, message_class, qos_dict, qos_profile, topic_names
 from kickcatch_ros.settings import ParamSpec
 
 SPECS = (
@@ -90,47 +87,6 @@ TAKE_WINDOW_S = 0.05   # s wall before the duration's end (> the executor's retu
 #                        from then on messages are taken by reception time
 TAKE_SETTLE_NS = 5_000_000  # ns after the end: a message received before it is in the queue
 
-_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
-_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE,
-               "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
-
-
-def _names(csv: str) -> set[str]:
-    return {n if n.startswith("/") else "/" + n for n in (s.strip() for s in csv.split(",")) if n}
-
-
-def message_class(type_name: str):
-    """'pkg/msg/Type' -> the generated Python class."""
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
-
-def qos_dict(p: QoSProfile) -> dict:
-    """rclpy QoSProfile (e.g. of a discovered publisher) -> rosbag2 v9 profile dict."""
-    return bagqos.profile(
-        history=bagqos.policy_name(bagqos.HISTORY, int(p.history)), depth=p.depth,
-        reliability=bagqos.policy_name(bagqos.RELIABILITY, int(p.reliability)),
-        durability=bagqos.policy_name(bagqos.DURABILITY, int(p.durability)),
-        deadline_ns=p.deadline.nanoseconds, lifespan_ns=p.lifespan.nanoseconds,
-        liveliness=bagqos.policy_name(bagqos.LIVELINESS, int(p.liveliness)),
-        lease_ns=p.liveliness_lease_duration.nanoseconds,
-        avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions)
-
-
-def qos_profile(d: dict) -> QoSProfile:
-    """rosbag2 profile dict (a request) -> rclpy QoSProfile."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=d["depth"],
-                      reliability=_RELIABILITY[d["reliability"]],
-                      durability=_DURABILITY[d["durability"]],
-                      liveliness=LivelinessPolicy.SYSTEM_DEFAULT)
-
-
-def clock_ns(data: bytes) -> int:
-    """Time of a serialized rosgraph_msgs/Clock (CDR: 4-byte header, int32 sec, uint32 ns)."""
-    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 def default_output() -> str:
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
@@ -142,8 +98,8 @@ class Recorder(Node):
         super().__init__("recorder", **kwargs)
         self.p = declare(self, SPECS, {})
         self.sim = bool(self.get_parameter("use_sim_time").value)
-        self.wanted = _names(self.p["topics"])
-        self.excluded = _names(self.p["exclude"])
+        self.wanted = topic_names(self.p["topics"])
+        self.excluded = topic_names(self.p["exclude"])
         self.writer = BagWriter(
             Path(self.p["output"] or default_output()),
             max_bytes=self.p["max_bag_size_bytes"],

@@ -33,7 +33,6 @@ the messages to be acknowledged, prints a JSON summary line and exits.
 from __future__ import annotations
 
 import json
-import struct
 import sys
 import threading
 import time
@@ -48,7 +47,7 @@ from std_srvs.srv import SetBool, Trigger
 from kickcatch_ros.bag import Bag, BagError
 from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.ros.params import declare
-from kickcatch_ros.ros.recorder_node import _names, message_class, qos_profile
+from kickcatch_ros.ros.topics import header_stamp_ns, message_class, qos_profile, topic_names
 from kickcatch_ros.ros.runner import parameter_error
 from kickcatch_ros.settings import ParamSpec, SettingsError
 
@@ -77,12 +76,6 @@ SPECS = (
 FIRST_OFFER_S = 0.5   # s wall between offers of an unanswered first lock-step sample
 ACK_WAIT_S = 10.0     # s wall, at most, for subscribers to acknowledge the last messages
 EVENT_ACK_WAIT_S = 1.0   # s, longest wait for an event message's acknowledgement (lock-step)
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """header.stamp of a serialized message whose first field is a std_msgs/Header."""
-    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 def sample_groups(messages, sample_ns) -> list[tuple[int, list]]:
@@ -201,7 +194,7 @@ class Replayer(Node):
 
     def _select(self) -> dict:
         topics = self.bag.topics()
-        wanted, excluded = _names(self.p["topics"]), _names(self.p["exclude"])
+        wanted, excluded = topic_names(self.p["topics"]), topic_names(self.p["exclude"])
         if self.p["clock_hz"] > 0 and "/clock" in topics:
             excluded.add("/clock")
             self.get_logger().info("publishing /clock from bag time; the recorded /clock is "

@@ -50,7 +50,7 @@ from kickcatch_ros.ros.qos import REFERENCE as REFERENCE_QOS
 from kickcatch_ros.ros.qos import STREAM as QOS
 from kickcatch_ros.ros.runner import run_node, spin
 from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
-from kickcatch_ros.sphere import experiments as ex
+from kickcatch_ros.sphere import geometry as geo
 from kickcatch_ros.sphere.action_control import (CONTROLLER_SPECS, ActionControlSettings,
                                                  Decision, SphereActionController)
 from kickcatch_ros.sphere.kick_loop import LOOP_SPECS, KickLoop, KickReport, LoopSettings, Reference
@@ -104,7 +104,7 @@ def save_path(requested: str, state_file: str, state_dir: str) -> Path:
 
 def _vec(v) -> Vector3:
     """A normal (3,), or its horizontal part (2,), as a Vector3."""
-    v = ex.normal_3d(v) if len(v) == 2 else v
+    v = geo.normal_3d(v) if len(v) == 2 else v
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 

@@ -15,7 +15,8 @@ from kickcatch_interfaces.msg import BeamVoltageCommand, PulseProgram, SphereSta
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from kickcatch_ros.magnetic.plant import PLANT_SPECS
+from kickcatch_ros.actuators import ACTUATOR_SPEC
+from kickcatch_ros.rig import SAMPLING_SPECS
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
 from kickcatch_ros.contract import SPHERE as TOPICS
@@ -27,10 +28,7 @@ from kickcatch_ros.sphere.params import from_flat as sphere_from_flat
 from kickcatch_ros.sphere.plant import SPHERE_PLANT_SPECS, SpherePlant, SpherePlantSettings
 
 PARAM_FILES = ("plant_simulator.yaml", "sphere_actuator.yaml")
-_NODE = {"actuator", "clock_mode", "lockstep.handshake_timeout_s",
-         "lockstep.wait_for_first_command", "publish_ground_truth", "diagnostics_period_s",
-         "executor", "cpu_core", "command_delay_samples"}
-NODE_SPECS = tuple(s for s in PLANT_SPECS if s.name in _NODE)
+NODE_SPECS = (ACTUATOR_SPEC, *SAMPLING_SPECS)   # the node's own; the rest: the sphere's
 
 
 class _Settings(dict):

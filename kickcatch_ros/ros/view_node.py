@@ -29,7 +29,6 @@ feedback`` for the wrapper), as rclpy builds those types.
 """
 from __future__ import annotations
 
-import importlib
 import os
 import queue
 import sys
@@ -50,7 +49,7 @@ from rclpy.task import Future
 
 from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.bag.schemas import SCHEMA_ENCODING, TypeRegistry, prefixes
-from kickcatch_ros.ros.recorder_node import qos_dict, qos_profile
+from kickcatch_ros.ros.topics import ACTION_PARTS, message_class, qos_dict, qos_profile
 
 NODE_NAME = "view"
 DEFAULT_HOST = "127.0.0.1"
@@ -59,8 +58,6 @@ DISCOVERY_PERIOD_S = 1.0   # wall s between two searches of the graph
 QOS_DEPTH = 100            # keep-last depth of the bridge's subscriptions
 SPIN_S = 0.05              # wall s of callbacks between two looks at the listener's queue
 LAYOUTS = Path(__file__).with_name("view_layouts")
-GRAPHS = ("magnetic", "sphere")
-ACTION_PARTS = ("_FeedbackMessage", "_Feedback", "_Goal", "_Result")
 
 
 def layout_path(graph: str) -> Path:
@@ -107,20 +104,6 @@ class Definitions(TypeRegistry):
                             f"{pkg}/{action}_Feedback feedback\n")
                 return sections[("_Goal", "_Result", "_Feedback").index(part)]
         return super()._builtin_text(name)
-
-
-def message_class(type_name: str):
-    """'pkg/msg/Type' (or an action's 'pkg/action/X_FeedbackMessage') -> the rclpy class."""
-    pkg, kind, name = type_name.split("/")
-    module = importlib.import_module(f"{pkg}.{kind}")
-    if hasattr(module, name):
-        return getattr(module, name)
-    for part in ACTION_PARTS:
-        action = getattr(module, name[:-len(part)], None) if name.endswith(part) else None
-        if action is not None:
-            impl = part.removeprefix("_")
-            return getattr(action.Impl, impl, None) or getattr(action, impl)
-    raise AttributeError(f"no message class {type_name}")
 
 
 # ------------------------------------------------------------------ bridge

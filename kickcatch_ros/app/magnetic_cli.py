@@ -1,10 +1,30 @@
-"""``kickcatch experiment ...``: the Section 3.2 simulation study (Figs. 7-10), in-process.
+"""The magnetic actuator's ``kickcatch`` commands (registered by kickcatch_ros.actuators).
+
+    kickcatch equilibria --setup N [--json]             equilibria of F_pm(z) - m g
+    kickcatch plan-library --setup ... --out FILE       all transitions of a setup, planned once
+    kickcatch experiment kick-sweep|kick-mismatch|sigma-sweep [--json]   Figs. 7-10
+
+``experiment`` is shared with the sphere (kickcatch_ros.app.sphere_cli adds its
+sphere-setpoint / sphere-tracking to it); its description is :data:`EXPERIMENT_DOC`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from kickcatch_ros.app.parsers import command_group
+from kickcatch_ros.cli_types import (N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, SEED_MAX, TUBE_CAP_M,
+                                     Parser, number)
+
+EXPERIMENT_DOC = """``kickcatch experiment ...``: the Section 3.2 simulation study (Figs. 7-10), in-process.
 
     kickcatch experiment kick-sweep    [--target M ...] [--voltages V ...]       Fig. 7
     kickcatch experiment kick-mismatch [--planned-voltage 50] [--applied V ...]  Fig. 8
     kickcatch experiment sigma-sweep   [--n-sigma S ...] [--transitions A:B ...] Figs. 9, 10
     kickcatch experiment sphere-setpoint | sphere-tracking   sphere paper Figs. 13-15
-                                       (kickcatch_ros.sphere.control_cli)
+                                       (kickcatch_ros.app.sphere_cli)
 
 Plans with the CasADi/IPOPT planner and runs every plan through the plant and the
 controller in one process (the ROS graph's core and parameter files, no middleware).
@@ -14,24 +34,48 @@ last stdout line is one JSON object (its keys: the docstrings of
 kickcatch_ros.magnetic.experiments.kick_sweep / kick_mismatch / sigma_sweep). Progress
 goes to stderr. IPOPT solves take seconds each: a full sigma sweep takes minutes.
 """
-from __future__ import annotations
-
-import argparse
-import json
-import math
-
-from kickcatch_ros.cli_types import (N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, SEED_MAX, TUBE_CAP_M,
-                                     Parser, number)
 
 # Option values (cli_types.number: finite, in range, else one usage-error line, exit 2).
 N_SIGMA = number(N_SIGMA_MIN, N_SIGMA_MAX, integer=True)    # the planner service's bounds
-KICK_V = number(0, PIEZO_U_MAX_V, unit="V")                  # piezo U_p, Table 3 U_max
+KICK_V = number(0, PIEZO_U_MAX_V, unit="V")                  # piezo U_p, Table 3 U_max; 0 = none
+FIRED_V = number(0, PIEZO_U_MAX_V, lo_open=True, unit="V")   # a kick that is fired: U_p > 0
 HEIGHT_M = number(0, TUBE_CAP_M, unit="m")                   # inside the tube, as the planner
 T_F_MS = number(2, 100, unit="ms")                           # the planner's T_min..T_max
 
 
 def _setup_name(value: str) -> str:
+    """'1' or 'setup1' -> 'setup1'."""
     return f"setup{value}" if value.isdigit() else value
+
+
+# ------------------------------------------------------------------ equilibria, plan-library
+def cmd_equilibria(args: argparse.Namespace) -> int:
+    from kickcatch_ros.magnetic.equilibria import format_table, report
+    from kickcatch_ros.settings import SettingsError
+
+    name = _setup_name(args.setup)
+    try:
+        eq = report(name)
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"Equilibria of F_pm(z) - m g, {name} (z = proof-mass centre height, "
+          "0 = resting on the undeformed piezo)")
+    print(format_table(eq))
+    if args.json:
+        print(json.dumps(eq.to_json(int(name.removeprefix("setup")))))
+    return 0
+
+
+def main_library(argv) -> int:
+    """``kickcatch plan-library ...``: the planner's own parser, options and --help included."""
+    from kickcatch_ros.magnetic.planner import main_library as planner_main
+
+    return planner_main(argv)
+
+
+def cmd_plan_library(args: argparse.Namespace) -> int:
+    return main_library(args.args)
 
 
 def _num(v, scale=1.0, fmt="{:.3f}"):
@@ -219,13 +263,26 @@ def cmd_sigma_sweep(args) -> int:
 
 
 # --------------------------------------------------------------------- parser
-def add_subcommands(subparsers) -> argparse.ArgumentParser:
-    """Add ``experiment {kick-sweep, kick-mismatch, sigma-sweep}`` to ``subparsers``."""
-    exp = subparsers.add_parser("experiment", help="Section 3.2 simulation study (Figs. 7-10); "
-                                "sphere-setpoint / sphere-tracking: the sphere's Section 5",
-                                description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = exp.add_subparsers(dest="experiment", required=True)
+def add_subcommands(subparsers) -> None:
+    """Add the magnetic actuator's commands to a ``kickcatch`` sub-parser set: ``equilibria``,
+    ``plan-library`` and ``experiment {kick-sweep, kick-mismatch, sigma-sweep}``."""
+    eq = subparsers.add_parser("equilibria", help="stable and unstable equilibria of a magnet setup")
+    eq.add_argument("--setup", required=True, help="Table 2 setup: 1..4 or setupN")
+    eq.add_argument("--json", action="store_true", help="last line: one JSON object")
+    eq.set_defaults(func=cmd_equilibria)
+
+    # own_main: kickcatch_ros.app.cli hands it the command's whole argv (its own parser)
+    lib = subparsers.add_parser("plan-library", add_help=False,
+                                help="plan every transition of a setup once and save the library")
+    lib.add_argument("args", nargs=argparse.REMAINDER,
+                     help="--setup setupN --out FILE.npz [--n-sigma S] [--kick-voltage V|optimise|none]")
+    lib.set_defaults(func=cmd_plan_library, own_main=main_library)
+
+    sub = command_group(subparsers, "experiment", "experiment",
+                        help="Section 3.2 simulation study (Figs. 7-10); "
+                             "sphere-setpoint / sphere-tracking: the sphere's Section 5",
+                        description=EXPERIMENT_DOC,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
 
     ks = sub.add_parser("kick-sweep", help="Fig. 7: fixed kick per voltage, rest -> target",
                         description="Fig. 7. JSON keys: see kickcatch_ros.magnetic.experiments."
@@ -246,10 +303,11 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
     _common(km)
     km.add_argument("--target", type=HEIGHT_M, default=None, metavar="M",
                     help="target height in m (default: the highest stable equilibrium)")
-    km.add_argument("--planned-voltage", type=KICK_V, default=50.0,
-                    help="kick voltage of the plan, V (paper: 50)")
-    km.add_argument("--applied", type=KICK_V, nargs="+", default=[40, 45, 50, 55, 60],
-                    metavar="V", help="voltages fired (the planned one is always added)")
+    km.add_argument("--planned-voltage", type=FIRED_V, default=50.0,
+                    help=f"kick voltage of the plan, (0, {PIEZO_U_MAX_V:g}] V (paper: 50)")
+    km.add_argument("--applied", type=FIRED_V, nargs="+", default=[40, 45, 50, 55, 60],
+                    metavar="V", help=f"voltages fired, (0, {PIEZO_U_MAX_V:g}] V (the planned "
+                                      "one is always added)")
     km.add_argument("--n-sigma", type=N_SIGMA, default=4)
     km.add_argument("--kick-scatter", type=number(-1, 1), default=0.0,
                     help="relative kick scatter on top (default 0; negative: the plant's 0.02)")
@@ -272,13 +330,10 @@ def add_subcommands(subparsers) -> argparse.ArgumentParser:
     ss.add_argument("--fig10", type=N_SIGMA, nargs="*", default=[2, 20], metavar="S",
                     help="s values shown in Fig. 10 next to the polynomial (default 2 20)")
     ss.set_defaults(func=cmd_sigma_sweep)
-    from kickcatch_ros.sphere.control_cli import add_experiments as add_sphere
-    add_sphere(sub)
-    return exp
 
 
 def main(argv=None) -> int:
-    """Standalone entry (``python -m kickcatch_ros.magnetic.experiments_cli experiment ...``)."""
+    """Standalone entry (``python -m kickcatch_ros.app.magnetic_cli experiment ...``)."""
     parser = Parser(prog="kickcatch")
     add_subcommands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)

@@ -3,7 +3,7 @@
     kickcatch run <exe> [--ros-args ...]     start a node as ros2run would
     kickcatch equilibria --setup N [--json]  equilibria of F_pm(z) - m g
     kickcatch plan-library --setup ... --out FILE   all transitions of a setup, planned once
-    kickcatch launch magnetic|sphere [--lockstep]   a node graph, a process per node
+    kickcatch launch magnetic|sphere [--lockstep|--hardware]   a node graph, a process per node
     kickcatch view [magnetic|sphere] [--port N] [--host H] [--print-layout]   live in Foxglove
     kickcatch demo                           the main job (see README)
     kickcatch env                            shell lines for ros2cli: eval "$(kickcatch env)"
@@ -18,14 +18,8 @@ Heavy modules are imported inside each command so ``--help`` stays fast.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-
-
-def _setup_name(value: str) -> str:
-    """'1' or 'setup1' -> 'setup1'."""
-    return f"setup{value}" if value.isdigit() else value
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -42,30 +36,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1  # not reached
 
 
-def cmd_equilibria(args: argparse.Namespace) -> int:
-    from kickcatch_ros.magnetic.equilibria import format_table, report
-    from kickcatch_ros.settings import SettingsError
-
-    name = _setup_name(args.setup)
-    try:
-        eq = report(name)
-    except SettingsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"Equilibria of F_pm(z) - m g, {name} (z = proof-mass centre height, "
-          "0 = resting on the undeformed piezo)")
-    print(format_table(eq))
-    if args.json:
-        print(json.dumps(eq.to_json(int(name.removeprefix("setup")))))
-    return 0
-
-
-def cmd_plan_library(args: argparse.Namespace) -> int:
-    from kickcatch_ros.magnetic.planner import main_library
-
-    return main_library(args.args)
-
-
 def cmd_launch(args: argparse.Namespace) -> int:
     from kickcatch_ros.launch import Graph, LaunchError, run_until_signal, start_graph
     from kickcatch_ros.rosenv import isolated_env
@@ -74,9 +44,14 @@ def cmd_launch(args: argparse.Namespace) -> int:
     print(f"[launch] graph '{args.graph}' ({'lockstep' if args.lockstep else 'realtime'}), "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}",
           flush=True)
+    if args.hardware:
+        print(f"[launch] --hardware: no plant_simulator; the rig's driver takes its place "
+              f"(it must offer the contract of msg_schemas/README.md on ROS_DOMAIN_ID="
+              f"{env['ROS_DOMAIN_ID']})", flush=True)
     graph = Graph(env)
     try:
-        start_graph(graph, args.graph, args.lockstep, args.params or (), args.param or ())
+        start_graph(graph, args.graph, args.lockstep, args.params or (), args.param or (),
+                    hardware=args.hardware)
     except LaunchError as exc:
         graph.stop()
         print(f"error: {exc}", file=sys.stderr)
@@ -115,42 +90,33 @@ def cmd_env(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from kickcatch_ros.demo import run_demo
+    from kickcatch_ros.app.demo import run_demo
 
     return run_demo(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from kickcatch_ros import actuators
     from kickcatch_ros.cli_types import PIEZO_U_MAX_V, Parser, number
 
     # Parser: a usage error is one stderr line, exit 2; sub-parsers inherit the class.
     parser = Parser(prog="kickcatch", description=__doc__,
                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    from kickcatch_ros.sphere.cli import add_subcommands as add_sphere
-    add_sphere(sub)
 
     run = sub.add_parser("run", help="run a node executable of kickcatch_ros (like ros2 run)")
     run.add_argument("executable")
     run.add_argument("args", nargs=argparse.REMAINDER, help="passed on, e.g. --ros-args -p x:=1")
     run.set_defaults(func=cmd_run)
 
-    eq = sub.add_parser("equilibria", help="stable and unstable equilibria of a magnet setup")
-    eq.add_argument("--setup", required=True, help="Table 2 setup: 1..4 or setupN")
-    eq.add_argument("--json", action="store_true", help="last line: one JSON object")
-    eq.set_defaults(func=cmd_equilibria)
-
-    lib = sub.add_parser("plan-library", add_help=False,
-                         help="plan every transition of a setup once and save the library")
-    lib.add_argument("args", nargs=argparse.REMAINDER,
-                     help="--setup setupN --out FILE.npz [--n-sigma S] [--kick-voltage V|optimise|none]")
-    lib.set_defaults(func=cmd_plan_library)
-
     launch = sub.add_parser("launch", help="start a node graph, each node in its own process")
-    launch.add_argument("graph", choices=["magnetic", "sphere"])
+    launch.add_argument("graph", choices=actuators.names())
     mode = launch.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="sim time, the plant publishes /clock")
     mode.add_argument("--realtime", action="store_true", help="wall clock (default)")
+    mode.add_argument("--hardware", action="store_true",
+                      help="real time without plant_simulator: a rig driver speaking the "
+                           "contract (msg_schemas/README.md) takes its place")
     launch.add_argument("--params", action="append", metavar="FILE",
                         help="extra ROS 2 parameter file for every node (repeatable)")
     launch.add_argument("-p", "--param", action="append", metavar="NAME:=VALUE",
@@ -161,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     view = sub.add_parser("view", help="bridge the running graph's topics to Foxglove "
                           "(Foxglove WebSocket protocol; joins ROS_DOMAIN_ID)")
-    view.add_argument("graph", nargs="?", choices=["magnetic", "sphere"],
+    view.add_argument("graph", nargs="?", choices=actuators.names(),
                       help="the graph whose Foxglove layout to name (every topic is bridged)")
     view.add_argument("--host", default="127.0.0.1",
                       help="address to listen on (default: 127.0.0.1, this machine only)")
@@ -188,13 +154,23 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="directory for the summary JSON")
     demo.add_argument("--json", action="store_true", help="last line: one JSON object")
     demo.set_defaults(func=cmd_demo)
-    from kickcatch_ros.bag.cli import add_subcommands as add_bag
+    from kickcatch_ros.app.bag_cli import add_subcommands as add_bag
     add_bag(sub)
-    from kickcatch_ros.magnetic.experiments_cli import add_subcommands as add_experiments
-    add_experiments(sub)
-    from kickcatch_ros.reproduce import add_subcommand as add_reproduce
-    add_reproduce(sub)
+    # each actuator's commands (equilibria, plan-library, experiment ..., sphere ...)
+    from kickcatch_ros.actuators import ACTUATORS, load
+    for actuator in ACTUATORS.values():
+        load(actuator.cli)(sub)
+    from kickcatch_ros.app.reproduce import add_subcommand as add_reproduce
+    add_reproduce(sub, parser)      # it checks its commands against this parser
     return parser
+
+
+def _own_parser(parser: argparse.ArgumentParser, argv: list[str]):
+    """The ``own_main(argv)`` of the command ``argv[0]`` if it parses its own options
+    (``plan-library``: options and --help included), else None."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    command = sub.choices.get(argv[0]) if argv else None
+    return None if command is None else command.get_default("own_main")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -202,10 +178,11 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        if argv[:1] == ["plan-library"]:  # its own parser, options and --help included
-            from kickcatch_ros.magnetic.planner import main_library
-            return main_library(argv[1:])
-        args = build_parser().parse_args(argv)
+        parser = build_parser()
+        own_main = _own_parser(parser, argv)
+        if own_main is not None:        # its own parser, options and --help included
+            return own_main(argv[1:])
+        args = parser.parse_args(argv)
         return args.func(args)
     except SettingsError as exc:        # a bad option value deep in a command: one line
         print(f"kickcatch {argv[0] if argv else ''}: error: {exc}", file=sys.stderr)
