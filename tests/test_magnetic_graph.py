@@ -1,13 +1,14 @@
 """The magnetic graph across processes: plant_simulator and magnetic_controller over DDS.
 
 One lock-step graph (noise off, so that the graph and the in-process run must agree
-exactly) serves three tests, in this order: fuzzed messages crash nothing and put no
-NaN on any topic; one transition through the graph equals the same core in-process;
-killing the controller leaves the plant's watchdog to zero the coils.
+exactly; the plant's handshake timeout at its default, so that a stalled process loses no
+command) serves two tests, in this order: fuzzed messages crash nothing and put no NaN on
+any topic; one transition through the graph equals the same core in-process. (A killed
+controller and the watchdog: test_realtime_restart.py, in real time. Fuzzed sensor
+messages stamped as samples, which reach the controller's NaN checks: test_fuzz_graph.py.)
 """
 import math
 import os
-import signal
 
 import numpy as np
 import pytest
@@ -15,7 +16,6 @@ import pytest
 import rclpy  # ROS is no option here: a missing rclpy fails the suite
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from kickcatch_interfaces.action import MoveTo  # noqa: E402
-from kickcatch_interfaces.srv import ResetPlant  # noqa: E402
 from kickcatch_interfaces.msg import (CoilCurrents, CoilVoltageCommand, MagneticState,  # noqa: E402
                                       PiezoKickCommand, ProofMassPosition)
 from rclpy.action import ActionClient  # noqa: E402
@@ -27,6 +27,7 @@ from kickcatch_ros.launch import Graph, node_args  # noqa: E402
 from kickcatch_ros.magnetic.closed_loop import run_transition  # noqa: E402
 from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController  # noqa: E402
 from kickcatch_ros.magnetic.equilibria import find_equilibria  # noqa: E402
+from kickcatch_ros.magnetic.kick import NO_KICK  # noqa: E402
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings  # noqa: E402
 from kickcatch_ros.magnetic.planner import PlanResult, save_library  # noqa: E402
 from kickcatch_ros.contract import MAGNETIC as TOPICS  # noqa: E402
@@ -68,14 +69,14 @@ def graph(tmp_path_factory, setup1, forces1):
     stable = find_equilibria(setup1, forces1).stable_m
     traj = quintic(setup1, forces1, stable[0], stable[1], 0.04)
     lib = tmp_path_factory.mktemp("lib") / "library.npz"
-    save_library(lib, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0, None,
-                                                           0.0, 0.0, 0)}, "setup1")
+    save_library(lib, {(stable[0], stable[1]): PlanResult(True, "test", traj, traj.T_f, 0.0,
+                                                           NO_KICK, 0.0, 0.0, 0)}, "setup1")
     env = dict(os.environ)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     g = Graph(env, echo=False)
     plant_p = [f"{k}:={v}" for k, v in QUIET.items()] + [
-        "clock_mode:=lockstep", "initial_state:=equilibrium0", "lockstep.handshake_timeout_s:=0.05"]
+        "clock_mode:=lockstep", "initial_state:=equilibrium0"]
     g.start("plant", "plant_simulator", node_args("magnetic", "plant_simulator.yaml", env,
                                                   overrides=plant_p))
     g.start("controller", "magnetic_controller", node_args(
@@ -171,7 +172,7 @@ def test_one_transition_through_the_graph_equals_the_core_in_process(graph, setu
         m = plant.measure()
         plant.command_coils(ctrl.step(m.t, m.position, m.currents).u_coil)
         plant.advance()
-    r = run_transition(plant, ctrl, traj, None, t_max=1.0, hold_after=0.02)
+    r = run_transition(plant, ctrl, traj, NO_KICK, t_max=1.0, hold_after=0.02)
     k_off = int(np.searchsorted(r.t, r.t[0] + r.settle_time - 1e-9))   # the switch-off sample
     # Bound: noise off and a time-invariant plant at rest before the move, so the only
     # difference is the controller's history before the goal (1 s in-process, however long the
@@ -182,27 +183,3 @@ def test_one_transition_through_the_graph_equals_the_core_in_process(graph, setu
     assert res.max_current == pytest.approx(r.max_abs_i, rel=1e-3)
     assert res.settle_time == pytest.approx(r.settle_time, abs=1e-9)
     assert abs(res.final_error) < 2e-6 and r.coils_off
-
-
-def test_killing_the_controller_leaves_the_plant_watchdog_to_zero_the_coils(graph):
-    g, probe, _, stable = graph
-    cli = probe.node.create_client(ResetPlant, TOPICS["reset"])
-    assert cli.wait_for_service(timeout_sec=30.0)
-    fut = cli.call_async(ResetPlant.Request(mode=ResetPlant.Request.EQUILIBRIUM, equilibrium_index=0))
-    assert wait_until(lambda: fut.done() and fut.result().success, 30.0)
-    n_cmd = len(probe.msgs["cmd"])
-    assert wait_until(lambda: len(probe.msgs["cmd"]) > n_cmd + 100, 60.0)  # observer follows
-    goal = probe.client.send_goal_async(MoveTo.Goal(goal_index=1, kick_voltage=math.nan))
-    assert wait_until(lambda: goal.done() and goal.result().accepted, 30.0)
-    # kill the controller while it drives the coils
-    assert wait_until(lambda: any(abs(v) > 0.5 for v in probe.msgs["cmd"][-1].voltage), 60.0)
-    controller = next(n for n in g.nodes if n.name == "controller")
-    os.killpg(controller.proc.pid, signal.SIGKILL)
-    n0 = len(probe.msgs["truth"])
-    assert wait_until(lambda: any(s.level == b"\x02" and "watchdog" in s.message
-                                  for s in probe.statuses("plant_simulator: commands")), 60.0)
-    assert wait_until(lambda: probe.msgs["truth"][-1].coil_voltage.tolist() == [0.0, 0.0], 30.0)
-    assert wait_until(lambda: all(abs(c) < 1e-6 for c in probe.msgs["truth"][-1].current), 30.0)
-    assert len(probe.msgs["truth"]) > n0                     # the plant keeps running, safely
-    assert g.nodes[0].proc.poll() is None
-    assert finite(probe.msgs["truth"], "position", "current")

@@ -1,5 +1,6 @@
 """The plant-simulator node in-process, with a private rclpy Context."""
 import math
+import time
 
 import numpy as np
 import pytest
@@ -89,22 +90,48 @@ def test_reset_service(ros_context):
     assert not fut.result().success and "out of range" in fut.result().message
 
 
-def test_realtime_mode_publishes_at_the_sample_rate(ros_context):
+def test_realtime_plant_time_follows_the_wall_clock_through_a_stall(ros_context):
+    """Real time: sample k belongs to steady time mono0 + k T whatever the ticks do. A
+    50 ms stall of the process (as a loaded machine gives) is caught up at the next tick:
+    the skipped samples are stepped and counted as overruns, the newest is published, and
+    every stepped sample is either published or an overrun. (How many ticks come on time
+    is measured in bench/, not asserted here.)"""
     plant = make(ros_context, clock_mode="realtime")
     resp = Responder(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(plant)
     ex.add_node(resp.node)
-    end = plant.get_clock().now().nanoseconds + 500_000_000
-    while plant.get_clock().now().nanoseconds < end:
+
+    def spin(wall_s):
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.001)
+
+    def tick_and_check_time_base():
+        """One tick brings the plant to the sample due at it: k - 1 = the due sample."""
+        due = lambda: (time.monotonic_ns() - plant._mono0_ns) // plant.dt_ns  # noqa: E731
+        before = due()
+        plant.on_timer()
+        assert before <= plant.plant.k - 1 <= due()
+
+    spin(0.2)
+    overruns_before = plant.timing.overruns
+    time.sleep(0.05)            # the stall: no tick for 100 samples
+    tick_and_check_time_base()  # the first tick after it
+    assert plant.timing.overruns - overruns_before >= 95
+    spin(0.2)
+    tick_and_check_time_base()
+    assert plant.timing.published + plant.timing.overruns == plant.plant.k
+    ex.remove_node(plant)       # no more ticks; drain what is in flight to the responder
+    end = time.monotonic() + 5.0
+    while len(resp.pos) < plant.timing.published and time.monotonic() < end:
         ex.spin_once(timeout_sec=0.01)
-    # One sample per tick of a 2 kHz wall timer: never ahead of the wall clock (a loaded
-    # machine may fall behind; speed is measured in bench/, not asserted here).
-    n = len(resp.pos)
-    assert 10 <= n <= 1001
+    assert len(resp.pos) == plant.timing.published   # reliable, keep last 1000: none lost
     stamps = np.array([from_msg_time(m.header.stamp) for m in resp.pos])
-    assert np.all(np.diff(stamps) > 0)
-    assert plant.plant.k >= n and plant.plant.t == pytest.approx(plant.plant.k * 5e-4)
+    steps = np.diff(stamps)
+    assert np.all(steps > 0) and np.all(steps % plant.dt_ns == 0)   # on the sample grid
+    assert steps.max() >= 100 * plant.dt_ns                          # the stall's jump
+    assert stamps[-1] == plant._t0_ns + (plant.plant.k - 1) * plant.dt_ns
 
 
 def test_bad_parameters_stop_the_node_with_a_clear_error(ros_context):

@@ -1,5 +1,6 @@
-"""A restarted real-time plant, followed by the controller (a module of its own: the
-lock-step graph of test_move_lifecycle.py uses the same topics while its module runs).
+"""Real-time process faults: a restarted plant, followed by the controller, and a killed
+controller, caught by the plant's watchdog (a module of its own: the lock-step graphs of
+test_move_lifecycle.py and test_magnetic_graph.py use the same topics while they run).
 
 Real time at the defaults, as `kickcatch launch` starts the nodes: plant_simulator and
 magnetic_controller (with a one-entry library) in their own processes, an rclpy operator.
@@ -78,6 +79,64 @@ def test_a_restarted_realtime_plant_is_followed_and_the_next_move_succeeds(
         assert res.status == GoalStatus.STATUS_SUCCEEDED, reasons
         assert abs(res.result.final_position - stable[1]) < 20e-6
         print("real-time restart: attempts aborted by natural stalls:", reasons)
+    finally:
+        if op is not None and op.spin is not None:
+            op.spin.stop()
+        g.stop()
+        ctx.shutdown()
+
+
+def watchdog_trips(op) -> int:
+    """The plant's count of watchdog trips, from its newest commands diagnostic."""
+    st = [s for a in op.diag for s in a.status if s.name == "plant_simulator: commands"]
+    return int({kv.key: kv.value for kv in st[-1].values}.get("watchdog_trips", 0)) if st else 0
+
+
+def test_killing_the_realtime_controller_mid_move_leaves_the_watchdog_to_zero_the_coils(
+        tmp_path_factory, setup1, forces1):
+    """Real time at the defaults: SIGKILL the controller while it drives the coils. The
+    plant applies nothing stale, its watchdog (cmd_timeout_s, wall time) sets 0 V with an
+    trip on /diagnostics, the currents decay and the plant keeps publishing at 0 V."""
+    lib, _ = library_0_to_1(tmp_path_factory, setup1, forces1)
+    env = dict(os.environ)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    g = Graph(env, echo=False)
+    op = None
+    try:
+        g.start("plant", "plant_simulator", node_args(
+            "magnetic", "plant_simulator.yaml", env,
+            overrides=["clock_mode:=realtime", "initial_state:=equilibrium0"]))
+        g.start("controller", "magnetic_controller", node_args(
+            "magnetic", "magnetic_controller.yaml", env, overrides=[f"library_file:={lib}"]))
+        op = Operator(ctx)
+        ex = EventsExecutor(context=ctx)
+        ex.add_node(op.node)
+        op.spin = Spinner(ex)
+        assert op.client.wait_for_server(timeout_sec=60.0)
+        assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > 1000, 120.0)
+
+        def driven():
+            return op.truth and max(map(abs, op.truth[-1].coil_voltage)) > 0.5
+        # a move drives the coils; an attempt may abort only for a natural stall of this
+        # 2-core machine (issue 10): then the plant is reset and it tries again
+        for _ in range(3):
+            handle = op.send(1)
+            assert handle.accepted
+            if wait_until(driven, 10.0):
+                break
+            result_of(op, handle, 60.0)
+            reset_to(op, 0)
+        assert driven(), "no move drove the coils"
+        trips = watchdog_trips(op)
+        os.killpg(node(g, "controller").proc.pid, signal.SIGKILL)
+        node(g, "controller").proc.wait(10)
+        assert wait_until(lambda: watchdog_trips(op) > trips, 10.0)
+        assert wait_until(lambda: max(map(abs, op.truth[-1].current)) < 1e-6, 5.0)
+        n0 = len(op.truth)
+        assert wait_until(lambda: len(op.truth) > n0 + 100, 10.0)   # the plant runs on, safely
+        assert all(list(m.coil_voltage) == [0.0, 0.0] for m in op.truth[n0:])
+        assert node(g, "plant").proc.poll() is None
     finally:
         if op is not None and op.spin is not None:
             op.spin.stop()

@@ -240,5 +240,7 @@ def test_one_kick_turns_the_sphere_along_the_diagonal(p, rest):
     print(f"one kick: alpha {alpha:.3f}, beta {beta:.3f}, |.| {math.hypot(alpha, beta):.3f} deg "
           f"(paper 0.39, 0.39, 0.54), wall {sim.wall_s:.2f} s")
     assert alpha == pytest.approx(beta, abs=1e-3) and abs(gamma) < 0.01
-    assert 0.2 < math.hypot(alpha, beta) < 1.0             # order of the paper's 0.54 deg
+    # paper 0.54 deg; the model 0.656 deg at 60 ms (README: "The sphere micromirror and the
+    # paper"): pinned to 1 %
+    assert math.hypot(alpha, beta) == pytest.approx(0.656, rel=0.01)
     assert sn[0] > 0 > sn[1]                               # towards the -45 deg line (Fig. 6a)

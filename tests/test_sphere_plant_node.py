@@ -73,14 +73,48 @@ def test_lockstep_kick_turns_the_measured_normal(ros_context, fidelity, samples)
     assert max(max(s.beam_voltage) for s in ans.truth) == pytest.approx(80.0)
 
 
-def test_bad_beam_commands_are_rejected(ros_context):
+class Attacker(Answerer):
+    """Before each valid 0 V answer, a NaN command and a 3-beam command of the same stamp;
+    once, a program with a NaN amplitude and one with 3 beams."""
+
+    def on_normal(self, msg):
+        if not self.normals:
+            for amp in ([math.nan] * 4, [35.0] * 3):
+                self.prog.publish(PulseProgram(amplitude=amp, delay=[0.0] * len(amp),
+                                               width=[1e-3] * len(amp)))
+        for v in ([math.nan, 0.0, 0.0, 0.0], [80.0] * 3):
+            c = BeamVoltageCommand(voltage=v)
+            c.header.stamp = msg.header.stamp
+            self.cmd.publish(c)
+        super().on_normal(msg)
+
+
+def test_bad_beam_commands_and_programs_over_dds_are_counted_and_never_applied(ros_context):
+    """Lock-step over DDS: every sample gets a NaN and a wrong-length command before its
+    valid one. Each bad one is counted by its reason, none reaches the beams, and the valid
+    answers keep the handshake: no sample is lost."""
+    n = 40
     plant = SpherePlantSimulator(context=ros_context, parameter_overrides=[
-        Parameter("sphere.fidelity", value="discrete")])
-    for v in ([math.nan] * 4, [1.0] * 3):
-        plant.on_beam_cmd(BeamVoltageCommand(voltage=v))
-    assert plant.plant.stats.rejected >= 2
-    plant.on_pulses(PulseProgram(amplitude=[math.nan] * 4, delay=[0.0] * 4, width=[1e-3] * 4))
-    assert plant.plant.stats.programs_rejected == 1
+        Parameter("sphere.fidelity", value="discrete"),
+        Parameter("lockstep.handshake_timeout_s", value=10.0)])
+    att = Attacker(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(plant)
+    ex.add_node(att.node)
+    plant.run_lockstep(ex, max_samples=n)
+    for _ in range(200):
+        ex.spin_once(timeout_sec=0.001)
+    st = plant.plant.stats
+    assert st.lost == 0 and st.accepted >= n
+    assert st.rejected_nonfinite >= n and st.rejected_length >= n
+    assert st.programs_rejected_nonfinite == 1 and st.programs_rejected_length == 1
+    assert st.programs_accepted == 0
+    assert ans_truth_at_zero(att.truth)
+
+
+def ans_truth_at_zero(truth) -> bool:
+    """Every ground-truth sample had 0 V on all four beams."""
+    return len(truth) > 0 and all(max(map(abs, s.beam_voltage)) == 0.0 for s in truth)
 
 
 def test_reset_service_brings_a_kicked_mirror_back_to_zero_rotation(ros_context):
