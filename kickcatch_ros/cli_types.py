@@ -15,7 +15,7 @@ import argparse
 import math
 from typing import Callable
 
-# Limits shared by the CLIs; tests/test_cli_inputs.py checks them against their sources.
+# Limits shared by the CLIs; tests/app/test_cli_inputs.py checks them against their sources.
 PIEZO_U_MAX_V = 100.0            # V, params/magnetic_actuator.yaml piezo.max_voltage_v (Table 3)
 SPHERE_U_MAX_V = 80.0            # V, params/sphere_actuator.yaml max_voltage_v (Section 4.1)
 TUBE_CAP_M = 14.0e-3             # m, params/magnetic_actuator.yaml contact.tube_cap_m

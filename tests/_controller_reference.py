@@ -1,4 +1,4 @@
-"""REFERENCE IMPLEMENTATION, frozen: kept only for tests/test_controller_speed.py.
+"""REFERENCE IMPLEMENTATION, frozen: kept only for tests/magnetic/test_controller_speed.py.
 
 A verbatim copy of ``kickcatch_ros/magnetic/controller.py`` as it was before its
 per-sample arithmetic moved to numba kernels (``controller_kernels.py``): numpy on

@@ -19,7 +19,7 @@ local_message_definition_source.cpp, ``get_full_text``, ``delimiter`` and
 
 Foxglove's parser (``@foxglove/rosmsg``) resolves a field type only against
 a ``MSG:`` line spelled like the field, so this spelling is what makes bags
-open there (tests/test_bag_foxglove.py). Definitions come from the ``.msg``
+open there (tests/bag/test_bag_foxglove.py). Definitions come from the ``.msg``
 files the ROS prefix installs (``<prefix>/share/<pkg>/msg/``), custom
 ``kickcatch_interfaces`` included; the RIHS01 type hash from the ``.json``
 type description rosidl installs beside them, falling back to rosbags' own

@@ -9,7 +9,7 @@ Structure (Figure 2 of the paper)
   c_f z' - F_pm(z), i = r f_em(z), r = F_em / |f_em|^2, the minimum-norm currents giving
   the force F_em; defined once in :mod:`kickcatch_ros.magnetic.flatness` (``flat_currents``,
   the planner's i_pred). Discrete eq. (26) below applies its ``flat_force`` to sample-mean
-  forces, written out in the compiled kernel (``tests/test_flatness.py`` compares them).
+  forces, written out in the compiled kernel (``tests/magnetic/test_flatness.py`` compares them).
 * Inner current loop, eqs. (17)-(19): u = -K_i i + S_i w.
 * Feedback linearisation, eqs. (20), (25), (26), and the outer law (27):
   v = z_ref''' + K_z (xi_ref - xi).
@@ -122,7 +122,7 @@ along the predicted path (Simpson nodes), the mean-force map, the reference, eqs
 (27), (26), (18) and the coil prediction -- is compiled with numba in
 :mod:`kickcatch_ros.magnetic.controller_kernels`, one short function per step above,
 the same operations in the same order. The numpy version it replaced (frozen in
-``tests/_controller_reference.py``; ``tests/test_controller_speed.py`` checks that
+``tests/_controller_reference.py``; ``tests/magnetic/test_controller_speed.py`` checks that
 both agree to rounding, 1e-9 relative, sample by sample) spent ~130-145 us per
 tracking sample on ufunc dispatch, floating-point status checks and allocations
 of 2-element arrays; now ~20 us (CPU, p50, Setup 1, plant stepping between the

@@ -6,11 +6,11 @@ the model and the laws are explained in :mod:`kickcatch_ros.magnetic.controller`
 The flatness formulas inside them, eq. (7) solved for the coil force (F_des in
 :func:`voltages`) and eq. (7) itself (the model acceleration in :func:`hold_prediction`),
 are those of :mod:`kickcatch_ros.magnetic.flatness` (``flat_force``, ``acceleration``),
-written out here in the same order; ``tests/test_flatness.py`` checks that they agree.
+written out here in the same order; ``tests/magnetic/test_flatness.py`` checks that they agree.
 Each function names the controller method or equation it implements and repeats
 its operations in the same order, as plain float loops over the n coils. Only sums
 of products (matrix-vector and matrix products) may round differently, as numpy's
-BLAS orders or fuses (FMA) them its own way; ``tests/test_controller_speed.py``
+BLAS orders or fuses (FMA) them its own way; ``tests/magnetic/test_controller_speed.py``
 compares the frozen numpy original sample by sample (1e-9 relative).
 
 Why: interpreted, the same work on n-element numpy arrays cost ~100 us per sample,

@@ -24,7 +24,7 @@ None may block for more than a fraction of a sample; any exception makes the cor
 0 V with an ERROR until the driver restarts. Convert units and frames inside the class;
 a board watchdog of a few samples also covers a dead driver process (the core writes
 every sample). ``tests/fake_device.py`` is a worked example, checked by
-``tests/test_rig_contract.py``.
+``tests/ros/test_rig_contract.py``.
 """
 from __future__ import annotations
 

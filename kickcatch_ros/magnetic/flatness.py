@@ -36,7 +36,7 @@ The controller's per-sample law is compiled with numba
 (:mod:`kickcatch_ros.magnetic.controller_kernels`: ``voltages`` computes F_des by
 :func:`flat_force` with the sample-mean forces of discrete eq. (26), ``hold_prediction`` the
 model acceleration by :func:`acceleration`), the same operations in the same order;
-``tests/test_flatness.py`` checks that the kernels and this module agree.
+``tests/magnetic/test_flatness.py`` checks that the kernels and this module agree.
 """
 from __future__ import annotations
 

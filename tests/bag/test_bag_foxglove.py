@@ -48,7 +48,7 @@ from kickcatch_ros.bag import qos as bagqos
 from kickcatch_ros.bag.schemas import (DELIMITER, PRIMITIVE_TYPES, TypeRegistry,
                                        _interface_file, msg_dependencies)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 JS_DIR = ROOT / "tests" / "js"
 NPM_DIR = ROOT / "build" / "npm"
 DT = 500_000   # ns between samples (2 kHz)

@@ -6,7 +6,7 @@ reference's commands -- and must agree on every sample to rounding: u_coil,
 z_hat, dz_hat within 1e-9 relative / 1e-12 absolute; the other numeric diagnostics
 and the observer state (P normalised by its standard deviations) within 1e-9 of
 the largest value of the quantity so far; mode, kick requests, flags and the
-diagnostics' keys exactly. ``python tests/test_controller_speed.py`` prints the
+diagnostics' keys exactly. ``python tests/magnetic/test_controller_speed.py`` prints the
 largest deviations of every scenario. The deviations come from the matrix
 products (numpy's BLAS fuses and orders them its own way), amplified by the loop
 gains and the ill-conditioned covariance update: 1e-14 .. 1e-11 V on u_coil.

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.ros
 # RFC 2544's benchmarking range, used only inside this test's own namespaces
 RIG_IP, CTL_IP = "198.18.0.1", "198.18.0.2"
 COIL, POS = "/magnetic/cmd/coil_voltage", "/magnetic/position"
-SEND_GOAL = str(Path(__file__).with_name("send_goal.py"))
+SEND_GOAL = str(Path(__file__).resolve().parents[1] / "send_goal.py")
 # plant time of the move: late enough that the goal sender, started after the controller, is
 # discovered before it (up to ~2 s of wall time here; the lock-step graph runs at RTF ~0.5)
 GOAL_AT_S = 4.0

@@ -44,7 +44,7 @@ from kickcatch_ros.settings import PARAMS_DIR, load_params  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
-TESTS = Path(__file__).resolve().parent
+TESTS = Path(__file__).resolve().parents[1]   # tests/: fake_device.py
 RATE_HZ = contract.MAGNETIC_RATE_HZ
 T_NS = round(1e9 / RATE_HZ)
 WINDOW_S = 2.0            # wall s over which the rate is measured
