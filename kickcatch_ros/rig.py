@@ -25,6 +25,10 @@ SAMPLING_SPECS: tuple[ParamSpec, ...] = (
               "then it is lost (the run is no longer reproducible)", 1e-3, 60.0, default=5.0),
     ParamSpec("lockstep.wait_for_first_command", "bool", "hold t = 0 until a first command",
               default=True),
+    ParamSpec("lockstep.wait_for_subscribers", "int", "hold t = 0 until every sensor topic has "
+              "this many subscribers (e.g. 2: the controller and a recorder, so a recording "
+              "started with the graph has the run from its first sample); 0 = do not wait",
+              0, 64, default=0),
     ParamSpec("publish_ground_truth", "bool", "publish the ground-truth state", default=True),
     ParamSpec("executor", "str", "rclpy executor: events (rclpy.experimental) or default",
               choices=("events", "default"), default="events"),

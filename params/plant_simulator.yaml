@@ -19,6 +19,7 @@ plant_simulator:
     lockstep:
       handshake_timeout_s: 5.0        # wall s to wait for a sample's command, then it is lost and the run no longer reproducible (generous: a loaded machine stalls for over 1 s now and then)
       wait_for_first_command: true    # hold t = 0 until the first command arrives (PX4 SITL style)
+      wait_for_subscribers: 0         # hold t = 0 until each sensor topic has this many subscribers (2: controller + recorder, so a recording has the run from sample 0); 0 = do not wait
     sensors:
       position_noise_m: 2.0e-6        # 1-sigma, Gaussian (an optical/Hall position sensor, ~um class)
       position_resolution_m: 5.0e-7   # quantisation step

@@ -296,6 +296,7 @@ class SampledPlantNode(Node):
         timeout = self.settings["lockstep.handshake_timeout_s"]
         first = self.settings["lockstep.wait_for_first_command"]
         stop = None if max_samples is None else self.plant.k + max_samples
+        self._wait_for_subscribers(executor)
         while running(self) and (stop is None or self.plant.k < stop):
             k = self.plant.k
             self.publish_sample()
@@ -320,6 +321,19 @@ class SampledPlantNode(Node):
                 executor.spin_once(timeout_sec=POLL_S)
             self._drain(executor)
             self.plant.advance()
+
+    def _wait_for_subscribers(self, executor) -> None:
+        """Before sample 0: wait until every sensor publisher (``self.sensor_publishers``)
+        has ``lockstep.wait_for_subscribers`` matched subscriptions, spinning meanwhile."""
+        want = self.settings["lockstep.wait_for_subscribers"]
+        pubs = getattr(self, "sensor_publishers", ())
+        if not want or self.plant.k:
+            return
+        self.get_logger().info(f"holding t = 0 until {want} subscribers on "
+                               f"{', '.join(p.topic_name for p in pubs)}")
+        while running(self) and min(p.get_subscription_count() for p in pubs) < want:
+            executor.spin_once(timeout_sec=POLL_S)
+        self.get_logger().info(f"{want} subscribers matched: t = 0")
 
     def _drain(self, executor) -> None:
         """Run every callback already waiting (kicks, resets) before the plant steps."""

@@ -88,6 +88,7 @@ class MagneticRigNode(SampledPlantNode):
         self._pos_msg, self._cur_msg = ProofMassPosition(), CoilCurrents()
         self.pub_pos = self.create_publisher(ProofMassPosition, TOPICS["position"], QOS)
         self.pub_cur = self.create_publisher(CoilCurrents, TOPICS["currents"], QOS)
+        self.sensor_publishers = (self.pub_pos, self.pub_cur)
         self.setup_extras()
         self.create_subscription(CoilVoltageCommand, TOPICS["coil_cmd"], self.on_coil_cmd, QOS)
         self.create_subscription(PiezoKickCommand, TOPICS["kick_cmd"], self.on_kick_cmd, QOS)

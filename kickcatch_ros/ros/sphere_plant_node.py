@@ -63,6 +63,7 @@ class SpherePlantSimulator(SampledPlantNode):
         self.setup_sampling()
         self._last_normal = np.array([0.0, 0.0, 1.0])
         self.pub_normal = self.create_publisher(Vector3Stamped, TOPICS["normal"], QOS)
+        self.sensor_publishers = (self.pub_normal,)
         self.pub_truth = (self.create_truth_publisher(SphereState, TOPICS["truth"])
                           if self.settings["publish_ground_truth"] else None)
         self.create_subscription(BeamVoltageCommand, TOPICS["beam_cmd"], self.on_beam_cmd, QOS)

@@ -93,28 +93,20 @@ def kick_onset(bag: Bag) -> int | None:
 
 
 def record_run(tmp, controller, recorders: dict[str, dict], kill: str | None = None,
-               stop_signal=signal.SIGINT, attempts: int = 4) -> dict:
-    """A lock-step run whose intact recorders got every command; see :func:`_record_once`.
+               stop_signal=signal.SIGINT) -> dict:
+    """A lock-step run recorded once: every intact recorder has it from its first command.
 
-    DDS discovery of a process that joins the graph takes 0.05 to 1.7 s here
-    (measured with plain rclpy nodes too). The plant holds sample 0 until the first
-    command, so the recorders are matched to the plant before the controller starts;
-    but the controller meets the plant and the recorders at random moments, and a
-    recorder that meets it after the loop started cannot have its first commands.
-    Such a run is recorded again (the reason is kept in ``retries``); the plant re-offers
-    sample 0 only every second, which makes that rare.
+    DDS discovery of a process that joins the graph takes 0.05 to 1.7 s here, and a
+    recorder that met the controller after the loop started could not have its first
+    commands. So the graph starts in the order that rules this out: the recorders, then
+    the controller; once each recorder has matched the controller's command publisher,
+    the plant, which holds t = 0 (``lockstep.wait_for_subscribers``) until the controller
+    and every recorder subscribe to its sensors.
     """
-    retries = []
-    for i in range(attempts):
-        run = _record_once(tmp / f"try{i}", controller, recorders, kill, stop_signal)
-        missing = [n for n in run["summaries"]
-                   if 0 not in by_stamp(Bag(run["bags"][n]), COIL)]
-        if not missing:
-            run["retries"] = retries
-            print(f"record_run {tmp.name}: {len(retries)} retries {retries}")
-            return run
-        retries.append(f"try {i}: {missing} matched the controller after its first command")
-    raise AssertionError(retries)
+    run = _record_once(tmp, controller, recorders, kill, stop_signal)
+    missing = [n for n in run["summaries"] if 0 not in by_stamp(Bag(run["bags"][n]), COIL)]
+    assert not missing, f"{missing} did not record the first command (of sample 0)"
+    return run
 
 
 def _record_once(tmp, controller, recorders, kill, stop_signal) -> dict:
@@ -125,12 +117,14 @@ def _record_once(tmp, controller, recorders, kill, stop_signal) -> dict:
     with Graph(dict(os.environ), echo=False) as graph:
         recs = {n: graph.start(n, "recorder", recorder_args(tmp / n, **p))
                 for n, p in recorders.items()}
-        # a re-offer of sample 0 only every 1 s gives the recorders time to meet the controller
-        plant = graph.start("plant", "plant_simulator", plant_args(seed=SEED))
-        ready = [f"matched {t}" for t in PLANT_TOPICS] + [f"recording {COIL}"]
+        cmd = graph.start("controller", exe, ros_args(use_sim_time=True, **cparams))
+        assert wait_until(lambda: all(has_lines(r, f"matched {COIL}") for r in recs.values()),
+                          60.0), {n: r.lines[-5:] for n, r in recs.items()}
+        plant = graph.start("plant", "plant_simulator", plant_args(
+            seed=SEED, **{"lockstep.wait_for_subscribers": 1 + len(recorders)}))
+        ready = [f"matched {t}" for t in PLANT_TOPICS]
         assert wait_until(lambda: all(has_lines(r, *ready) for r in recs.values()), 60.0), \
             {n: r.lines[-5:] for n, r in recs.items()} | {"plant": plant.lines[-5:]}
-        cmd = graph.start("controller", exe, ros_args(use_sim_time=True, **cparams))
         target = rng.choice([2, 3, 4])   # kill while the recorder writes split 'target'
         while cmd.proc.poll() is None:
             splits = sorted(out["bags"][kill].glob("*.mcap"), key=_split_index) if kill else []
@@ -257,7 +251,8 @@ def test_round_trip_through_recorder_and_replayer_with_pause_and_remap(run_a, ro
         assert client.wait_for_service(timeout_sec=30.0)
         time.sleep(1.0)
         assert not any(got.values()), "published while paused"
-        fut = client.call_async(SetBool.Request(data=False))
+        # (between two spins: rclpy's client is not safe against the spinning thread)
+        fut = spin.call(client.call_async, SetBool.Request(data=False))
         assert wait_until(fut.done, 10.0) and fut.result().success
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode == 0, out[-2000:]
@@ -277,8 +272,8 @@ def test_two_lockstep_runs_with_one_seed_record_identical_plant_messages(run_a, 
     a, b = Bag(run_a["bags"]["a"]), Bag(run_b["bags"]["b"])
     assert run_b["summaries"]["b"]["message_count"] > 0          # SIGTERM closed it completely
     stamps = [k * 500_000 for k in range(SAMPLES)]
-    # sample 0 is re-offered until the first command, except its ground truth (published once,
-    # at plant start, possibly before a recorder subscribed)
+    # every sample is there from sample 0, except the ground truth of sample 0 (published
+    # once, when the sensor topics had their subscribers: the truth topic may match later)
     need = {"/magnetic/ground_truth": SAMPLES - 1}
     for topic in PLANT_TOPICS + (COIL,):
         pa, pb = by_stamp(a, topic), by_stamp(b, topic)
@@ -286,8 +281,7 @@ def test_two_lockstep_runs_with_one_seed_record_identical_plant_messages(run_a, 
         assert len(common) >= need.get(topic, SAMPLES), topic
         diff = next((s for s in common if pa[s] != pb[s]), None)
         assert diff is None, (topic, f"first difference at t = {diff} ns",
-                              f"kick onsets {kick_onset(a)} / {kick_onset(b)} ns",
-                              run_a["retries"], run_b["retries"])
+                              f"kick onsets {kick_onset(a)} / {kick_onset(b)} ns")
 
 
 def _split_index(path) -> int:
