@@ -147,21 +147,24 @@ class CommandRules:
         """Validate a command on arrival: (saturated voltages (n,) V, None) or (None, reason).
 
         Rejections and saturations are counted here; :meth:`apply_coils` applies it
-        (at once in lock-step, at its sample in real time)."""
-        u = np.asarray(voltage, dtype=float).ravel()
+        (at once in lock-step, at its sample in real time). Runs once per sample: plain
+        float arithmetic on the n values, numpy only to build the result."""
+        u = np.array(voltage, dtype=float).ravel()
         if u.shape != (self.n_coils,):
             self.stats.rejected_length += 1
             return None, f"expected {self.n_coils} voltages, got {u.size}"
-        if not np.all(np.isfinite(u)):
+        values = u.tolist()
+        if not all(map(math.isfinite, values)):
             self.stats.rejected_nonfinite += 1
             return None, "non-finite voltage"
         if not math.isfinite(age_s) or age_s > self.settings["stale_command_s"]:
             self.stats.rejected_stale += 1
             return None, f"stale command ({age_s * 1e3:.3f} ms old)"
         lim = self.coil_u_max
-        if np.any(np.abs(u) > lim):
+        if max(values) > lim or min(values) < -lim:
             self.stats.saturated += 1
-        return np.clip(u, -lim, lim), None
+            return np.clip(u, -lim, lim), None
+        return u, None
 
     def apply_coils(self, u: np.ndarray) -> None:
         """Hold checked voltages ``u`` (n,) V from now on; feeds the watchdog."""
@@ -337,10 +340,18 @@ class MagneticPlant(CommandRules):
         """The sensor readings of this sample (noise, quantisation, latency)."""
         s = self.settings
         n = self.act.n_coils
-        pos = self.x[0] + s["sensors.position_noise_m"] * self.rng.standard_normal()
+        pos = float(self.x[0] + s["sensors.position_noise_m"] * self.rng.standard_normal())
         cur = self.x[2:2 + n] + s["sensors.current_noise_a"] * self.rng.standard_normal(n)
-        self._delay.append(Measurement(self.t, float(_quantise(pos, s["sensors.position_resolution_m"])),
-                                       _quantise(cur, s["sensors.current_resolution_a"])))
+        step = s["sensors.position_resolution_m"]
+        if step > 0:
+            pos = float(np.rint(pos / step)) * step   # np.rint keeps the sign of a zero
+        step = s["sensors.current_resolution_a"]
+        if step > 0:
+            cur = np.rint(cur / step) * step
+        new = Measurement(self.t, pos, cur)
+        self._delay.append(new)
+        if self._delay.maxlen == 1:                  # no latency: the newest reading
+            return new
         old = self._delay[0]
         return Measurement(self.t, old.position, old.currents)
 
@@ -361,7 +372,7 @@ class MagneticPlant(CommandRules):
             kick = None if self.kick is None or self.kick.end_time <= self.t else self.kick
             try:
                 x = self.stepper.step(self.t, self.x, self.u_applied, kick)
-                if not np.all(np.isfinite(x)):
+                if not np.isfinite(x).all():
                     raise StepperError("non-finite state")
                 self.x = x
             except (StepperError, FloatingPointError, ValueError, ArithmeticError) as exc:
@@ -387,8 +398,3 @@ class MagneticPlant(CommandRules):
                  if self.fault else Status("integrator", 0, "ok"))
         integ.values = {"t": f"{self.t:.6f}", "z": f"{self.x[0]:.6e}"}
         return [cmd, integ]
-
-
-def _quantise(value, step: float):
-    """Round ``value`` to multiples of ``step`` (no-op for step 0)."""
-    return np.round(np.asarray(value) / step) * step if step > 0 else np.asarray(value)
