@@ -29,7 +29,7 @@ from kickcatch_ros.magnetic.closed_loop import run_transition
 from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.params import load_actuator
-from kickcatch_ros.magnetic.planner import build_library, load_library
+from kickcatch_ros.magnetic.library import build_library, load_library
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
 from kickcatch_ros.rosenv import isolated_env
 from kickcatch_ros.settings import PARAMS_DIR, load_params

@@ -183,7 +183,7 @@ def main() -> int:
     if args.tours:
         lib = Path(args.library).resolve()
         if not lib.is_file():
-            from kickcatch_ros.magnetic.planner import build_library
+            from kickcatch_ros.magnetic.library import build_library
             lib.parent.mkdir(parents=True, exist_ok=True)
             build_library("setup1", lib, n_sigma=4, progress=True)
         extra = [f"command_delay_samples:={args.delay}"] if args.delay else []

@@ -13,10 +13,14 @@ import argparse
 import json
 import math
 import sys
+from typing import TYPE_CHECKING
 
 from kickcatch_ros.app.parsers import command_group
 from kickcatch_ros.cli_types import (N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, SEED_MAX, TUBE_CAP_M,
                                      Parser, number)
+
+if TYPE_CHECKING:       # annotation only: the commands import the magnetic modules lazily
+    from kickcatch_ros.magnetic.kick import Kick
 
 EXPERIMENT_DOC = """``kickcatch experiment ...``: the Section 3.2 simulation study (Figs. 7-10), in-process.
 
@@ -67,11 +71,61 @@ def cmd_equilibria(args: argparse.Namespace) -> int:
     return 0
 
 
-def main_library(argv) -> int:
-    """``kickcatch plan-library ...``: the planner's own parser, options and --help included."""
-    from kickcatch_ros.magnetic.planner import main_library as planner_main
+def _kick_arg(s: str) -> Kick:
+    """--kick-voltage: 'none' -> NO_KICK, 'optimise' -> OPTIMISE_KICK, or a peak voltage in
+    [KICK_U_MIN, U_max] V (the planner's U_p table, 2..100 V) -> Kick.volts; else an
+    argparse.ArgumentTypeError (one usage-error line, exit 2)."""
+    from kickcatch_ros.magnetic.kick import NO_KICK, OPTIMISE_KICK, Kick
+    from kickcatch_ros.magnetic.planner import KICK_U_MIN
 
-    return planner_main(argv)
+    if s.lower() == "none":
+        return NO_KICK
+    if s == "optimise":
+        return OPTIMISE_KICK
+    try:
+        return Kick.volts(number(KICK_U_MIN, PIEZO_U_MAX_V, unit="V")(s))
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'optimise', 'none' or a number in [{KICK_U_MIN:g}, {PIEZO_U_MAX_V:g}] V, "
+            f"got {s!r}") from None
+
+
+def library_parser() -> Parser:
+    """The parser of ``kickcatch plan-library`` (its own: options and --help included)."""
+    from kickcatch_ros.magnetic.planner import KICK_U_MIN
+
+    ap = Parser(prog="kickcatch plan-library",
+                description="Build the kick-and-catch trajectory library.")
+    ap.add_argument("--setup", default="setup1")
+    ap.add_argument("--out", required=True, help="output .npz file")
+    ap.add_argument("--n-sigma", type=number(N_SIGMA_MIN, N_SIGMA_MAX, integer=True), default=4,
+                    help=f"sigma parameters, {N_SIGMA_MIN}..{N_SIGMA_MAX} (default 4)")
+    ap.add_argument("--kick-voltage", type=_kick_arg, default="optimise",
+                    help=f"'optimise' (default), a peak voltage {KICK_U_MIN:g}..{PIEZO_U_MAX_V:g} "
+                         "V, or 'none'")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main_library(argv=None) -> int:
+    """``kickcatch plan-library ...``: plan and save the trajectory library of a setup.
+
+    ``argv``: the command's arguments (None: sys.argv[1:]). Prints one row per transition
+    (T_f in ms, cost J in s, U_p in V, status) and the file written; returns 0, or 1 if a
+    transition failed (a usage error exits 2 through the parser).
+    """
+    from kickcatch_ros.magnetic.library import build_library, key_to_json
+
+    a = library_parser().parse_args(argv)
+    res = build_library(a.setup, a.out, a.n_sigma, progress=not a.no_progress,
+                        kick=a.kick_voltage)
+    print(f"{'start':>10} {'goal':>10} {'ok':>3} {'T_f/ms':>8} {'cost':>9} {'U_p/V':>6}  status")
+    for (s, g), r in res.items():
+        u = "-" if r.kick.voltage is None else f"{r.kick.voltage:.1f}"
+        print(f"{key_to_json(s):>10} {key_to_json(g):>10} {'y' if r.success else 'n':>3} "
+              f"{r.T_f * 1e3:8.3f} {r.cost:9.5f} {u:>6}  {r.status}")
+    print(f"saved {a.out}")
+    return 0 if all(r.success for r in res.values()) else 1
 
 
 def cmd_plan_library(args: argparse.Namespace) -> int:

@@ -52,6 +52,7 @@ from kickcatch_ros.magnetic.closed_loop import TransitionResult, run_transition
 from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticController
 from kickcatch_ros.magnetic.forces import MagneticForces, load_forces
 from kickcatch_ros.magnetic.kick import NO_KICK, Kick
+from kickcatch_ros.magnetic.library import resting_positions
 from kickcatch_ros.magnetic.params import MagneticActuator, load_actuator
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings
 from kickcatch_ros.settings import PARAMS_DIR, load_params
@@ -124,7 +125,7 @@ def make_context(setup: str = "setup1", *, n_starts: int = 3, max_wall_s: float 
         kw["w2"] = float(pp["w2"])
     if q_min is not None:
         kw["q_min"] = int(q_min)
-    stable = list(pl.resting_positions(act, forces)[1:])
+    stable = list(resting_positions(act, forces)[1:])
     prog = progress if callable(progress) else (_stderr if progress else (lambda _m: None))
     return Context(setup, act, forces, flat, ctl, kw, stable, prog)
 

@@ -19,7 +19,7 @@ Elsewhere a kick is spelled otherwise, and converted in one place each:
 * ``Trajectory.meta["kick_voltage"]`` (library files, JSON): null = no kick, else V
   (:attr:`Kick.voltage` writes it, ``Trajectory.kick`` reads it).
 * The planner CLI (``--kick-voltage V|optimise|none``), read by its option parser
-  (``kickcatch_ros.magnetic.planner._kick_arg``).
+  (``kickcatch_ros.app.magnetic_cli._kick_arg``).
 
 Python callers pass a :class:`Kick`; anything else is a TypeError (:func:`require_kick`).
 """

@@ -83,23 +83,19 @@ A solver failure (infeasible, iteration, wall or CPU time limit) gives
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from kickcatch_ros.magnetic.equilibria import find_equilibria, position_key
 from kickcatch_ros.magnetic.flatness import flat_currents, flat_currents_casadi, model_acceleration
-from kickcatch_ros.magnetic.forces import MagneticForces, load_forces
-from kickcatch_ros.magnetic.kick import NO_KICK, OPTIMISE_KICK, Kick, require_kick
+from kickcatch_ros.magnetic.forces import MagneticForces
+from kickcatch_ros.magnetic.kick import NO_KICK, Kick, require_kick
 from kickcatch_ros.magnetic.model import ModelParams, equilibrium_state, rest_state
-from kickcatch_ros.magnetic.params import MagneticActuator, load_actuator
+from kickcatch_ros.magnetic.params import MagneticActuator
 from kickcatch_ros.magnetic.piezo import KickWaveform
 from kickcatch_ros.magnetic.stepper import MagneticStepper
 from kickcatch_ros.magnetic.trajectory import Trajectory
@@ -811,123 +807,3 @@ def _finish(prob, xo, pvec, req, act, forces, i_max, info, t_start, t_ip, iters,
 def plan_polynomial(act, forces, start, goal, **kw) -> PlanResult:
     """Baseline: the time-optimised 5th-order polynomial (only T_f optimised, no sigma)."""
     return plan(act, forces, start, goal, n_sigma=0, nominal="poly", **kw)
-
-
-# ============================================================== library
-
-def resting_positions(act: MagneticActuator, forces: MagneticForces) -> list:
-    """['rest', z_1, z_2, ...]: the rest on the piezo and the stable equilibria (m)."""
-    return [REST] + list(find_equilibria(act, forces).stable_m)
-
-
-def _key_json(k):
-    return k if isinstance(k, str) else position_key(k)
-
-
-def _key_py(k):
-    return k if k == REST else float(k)
-
-
-def build_library(setup: str, path: str | Path, n_sigma: int = 4, progress: bool = True,
-                  kick: Kick = OPTIMISE_KICK,
-                  act: MagneticActuator | None = None, forces: MagneticForces | None = None,
-                  **plan_kw) -> dict:
-    """Plan every transition between the resting positions of ``setup`` and save to ``path`` (.npz).
-
-    Upward transitions from rest use ``kick`` (a :class:`Kick`), all others no kick. Returns
-    {(start, goal): PlanResult}. Failed transitions are listed in the file's index without
-    a trajectory.
-    """
-    from tqdm import tqdm
-
-    require_kick(kick)
-    act = act or load_actuator(setup)
-    forces = forces or load_forces(act)
-    levels = resting_positions(act, forces)
-    pairs = [(a, b) for a in levels for b in levels if a != b]
-    results = {}
-    for a, b in tqdm(pairs, desc=f"library {setup}", disable=not progress):
-        results[(a, b)] = plan(act, forces, a, b, kick=kick if a == REST else NO_KICK,
-                               n_sigma=n_sigma, **plan_kw)
-    save_library(path, results, setup)
-    return results
-
-
-def save_library(path: str | Path, results: dict, setup: str = "") -> None:
-    """One .npz: arrays ``tr<j>_<field>`` and a JSON ``index`` ({start, goal, success, ...})."""
-    arrays, index = {}, []
-    for j, ((a, b), res) in enumerate(results.items()):
-        entry = {"start": _key_json(a), "goal": _key_json(b), "success": res.success,
-                 "status": res.status, "kick_voltage": res.kick.voltage,
-                 "cost": res.cost if res.success else None, "T_f": res.T_f if res.success else None}
-        if res.success:
-            tr = res.trajectory
-            entry["id"] = f"tr{j}"
-            entry["meta"] = tr.meta
-            for name in ("t", "z", "dz", "ddz", "v", "i_pred"):
-                arrays[f"tr{j}_{name}"] = getattr(tr, name)
-        index.append(entry)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
-        np.savez(fh, index=json.dumps({"setup": setup, "entries": index}, default=float), **arrays)
-
-
-def load_library(path: str | Path) -> dict:
-    """{(start, goal): Trajectory} of a saved library; start/goal are 'rest' or heights in m."""
-    out = {}
-    with np.load(Path(path), allow_pickle=False) as f:
-        index = json.loads(str(f["index"]))
-        for e in index["entries"]:
-            if not e["success"]:
-                continue
-            arrs = [f[f"{e['id']}_{n}"] for n in ("t", "z", "dz", "ddz", "v", "i_pred")]
-            out[(_key_py(e["start"]), _key_py(e["goal"]))] = Trajectory(*arrs, meta=e["meta"])
-    return out
-
-
-def _kick_arg(s: str) -> Kick:
-    """--kick-voltage: 'none' -> NO_KICK, 'optimise' -> OPTIMISE_KICK, or a peak voltage in
-    [KICK_U_MIN, U_max] V (the U_p table) -> Kick.volts."""
-    from kickcatch_ros.cli_types import PIEZO_U_MAX_V, number
-
-    if s.lower() == "none":
-        return NO_KICK
-    if s == "optimise":
-        return OPTIMISE_KICK
-    try:
-        return Kick.volts(number(KICK_U_MIN, PIEZO_U_MAX_V, unit="V")(s))
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected 'optimise', 'none' or a number in [{KICK_U_MIN:g}, {PIEZO_U_MAX_V:g}] V, "
-            f"got {s!r}") from None
-
-
-def main_library(argv: Sequence[str] | None = None) -> int:
-    """CLI: plan and save the trajectory library of a setup; exit 1 if a transition failed."""
-    from kickcatch_ros.cli_types import N_SIGMA_MAX, N_SIGMA_MIN, PIEZO_U_MAX_V, Parser, number
-
-    ap = Parser(prog="kickcatch plan-library",
-                description="Build the kick-and-catch trajectory library.")
-    ap.add_argument("--setup", default="setup1")
-    ap.add_argument("--out", required=True, help="output .npz file")
-    ap.add_argument("--n-sigma", type=number(N_SIGMA_MIN, N_SIGMA_MAX, integer=True), default=4,
-                    help=f"sigma parameters, {N_SIGMA_MIN}..{N_SIGMA_MAX} (default 4)")
-    ap.add_argument("--kick-voltage", type=_kick_arg, default="optimise",
-                    help=f"'optimise' (default), a peak voltage {KICK_U_MIN:g}..{PIEZO_U_MAX_V:g} "
-                         "V, or 'none'")
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
-    res = build_library(a.setup, a.out, a.n_sigma, progress=not a.no_progress,
-                        kick=a.kick_voltage)
-    print(f"{'start':>10} {'goal':>10} {'ok':>3} {'T_f/ms':>8} {'cost':>9} {'U_p/V':>6}  status")
-    for (s, g), r in res.items():
-        u = "-" if r.kick.voltage is None else f"{r.kick.voltage:.1f}"
-        print(f"{_key_json(s):>10} {_key_json(g):>10} {'y' if r.success else 'n':>3} "
-              f"{r.T_f * 1e3:8.3f} {r.cost:9.5f} {u:>6}  {r.status}")
-    print(f"saved {a.out}")
-    return 0 if all(r.success for r in res.values()) else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main_library())

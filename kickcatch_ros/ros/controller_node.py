@@ -1,11 +1,14 @@
 """Flatness-cascade controller node for the magnetic actuator.
 
-Thin layer over :class:`kickcatch_ros.magnetic.controller.MagneticController`.
-It runs once per sensor sample (the plant's fixed rate): when the position and
-the currents of one stamp have arrived it calls ``step`` and publishes the coil
-voltages stamped like the measurement (and a kick, before them, when the
-sequencer asks). The same code path serves real time and lock-step; only the
-plant decides how time advances.
+Thin layer over :class:`kickcatch_ros.magnetic.controller.MagneticController` and the
+move book-keeping of :class:`kickcatch_ros.magnetic.move.MoveBook` (accept/refuse rules,
+the topic-goal queue, feedback and result figures, the end of a move). It runs once per
+sensor sample (the plant's fixed rate): when the position and the currents of one stamp
+have arrived it calls ``step`` and publishes the coil voltages stamped like the
+measurement (and a kick, before them, when the sequencer asks), then books the sample on
+the running move. The same code path serves real time and lock-step; only the plant
+decides how time advances. This node holds the ROS side: parameters, subscriptions, the
+action server, the planner client and its waits, publishing, diagnostics, watchdog, logs.
 
 Action ``magnetic/move_to`` (kickcatch_interfaces/MoveTo): trajectory from the
 library file or the planner service -> kick -> tracking -> settle -> coils off.
@@ -18,7 +21,7 @@ stop arriving for ``stale_timeout_s``.
 """
 from __future__ import annotations
 
-import bisect
+import functools
 import math
 import time
 from collections import deque
@@ -41,6 +44,7 @@ from kickcatch_ros.magnetic.controller import (CONTROLLER_SPECS, MAX_COMMAND_DEL
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.forces import load_forces
 from kickcatch_ros.magnetic.kick import Kick
+from kickcatch_ros.magnetic.move import MoveBook, plan_failure
 from kickcatch_ros.magnetic.params import from_flat
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import (from_msg_time, kick_from_goal, kick_to_field,
@@ -58,8 +62,6 @@ from kickcatch_ros.settings import PROCESS_SPECS, ParamSpec, SettingsError
 
 ACTION, GOAL_TOPIC, PLAN_SERVICE = TOPICS["move_to"], TOPICS["goal"], TOPICS["plan"]
 FIRST_SAMPLE_WAIT_S = 10.0   # s wall a goal waits for the first sensor sample
-GOAL_QUEUE = 10            # topic goals waiting for their start_time, at most
-GOAL_MAX_AGE_S = 1.0       # s of plant time: an older latched goal is dropped, not started
 PARAM_FILES = ("magnetic_controller.yaml", "magnetic_actuator.yaml")
 SPECS = (
     ParamSpec("setup", "str", "Table 2 setup name", default="setup1"),
@@ -113,27 +115,6 @@ class Canceled(Exception):
     """The client canceled the goal before the mass moved."""
 
 
-@dataclass
-class Move:
-    """Book-keeping of the running MoveTo goal (measured quantities only)."""
-
-    goal_z: float
-    t_start: float
-    kick: Kick                    # none or volts (the result's kick_voltage: kick_to_field)
-    t_final: float
-    done: Future
-    handle: object = None
-    traj: object = None
-    t_track: float = 0.0          # s, plant time at which tracking starts
-    i2: float = 0.0
-    i_max: float = 0.0
-    z_final: float = math.nan     # m, estimate at the switch-off
-    t_end: float = math.nan       # s, plant time of the switch-off
-    last_feedback: float = -math.inf
-    z_ref: float = math.nan
-    samples: list = field(default_factory=list)
-
-
 class MagneticControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("magnetic_controller", **kwargs)
@@ -151,16 +132,19 @@ class MagneticControllerNode(Node):
         self.ctrl = self._new_core()
         self.stable = list(find_equilibria(self.act, self.forces).stable_m)
         self.library = self._load_library(flat["library_file"])
+        self.book = MoveBook(self.stable, self.library, self.dt,
+                             functools.partial(kick_from_goal, u_max=self.act.piezo_U_max),
+                             rest_index=MoveTo.Goal.REST,
+                             rest_tolerance_m=flat["rest_tolerance_m"],
+                             feedback_period_s=flat["feedback_period_s"], n_sigma=flat["n_sigma"])
+        self._move_handle = None   # the goal handle of the running action move
+        self._move_done: Future | None = None   # its outcome, awaited by execute()
         self._pos: tuple[int, float] | None = None
         self._cur: tuple[int, np.ndarray] | None = None
         self._last_ns = -1
         self._last_wall = None
         self._stale = False
         self.loop = LoopStats()
-        self.move: Move | None = None
-        self._goal_active = False    # an action goal is accepted and not finished (planning too)
-        self.rejected_goals = 0
-        self.last_rejection = ""
         self.steps = 0
         self.step_us = 0.0
         self.z_hat = math.nan
@@ -176,7 +160,6 @@ class MagneticControllerNode(Node):
         self.create_subscription(ProofMassPosition, TOPICS["position"], self.on_position, loop_qos)
         self.create_subscription(CoilCurrents, TOPICS["currents"], self.on_currents, loop_qos)
         self.create_subscription(MoveGoal, GOAL_TOPIC, self.on_goal_msg, GOAL_QOS)
-        self._goal_msgs: list[MoveGoal] = []
         self.plan_client = self.create_client(PlanTrajectory, PLAN_SERVICE)
         self.action = ActionServer(self, MoveTo, ACTION, execute_callback=self.execute,
                                    goal_callback=self.on_goal, cancel_callback=self.on_cancel)
@@ -191,7 +174,7 @@ class MagneticControllerNode(Node):
     def _load_library(self, path: str) -> dict:
         if not path:
             return {}
-        from kickcatch_ros.magnetic.planner import load_library
+        from kickcatch_ros.magnetic.library import load_library
         try:
             return load_library(path)
         except (OSError, ValueError, KeyError) as exc:
@@ -263,8 +246,8 @@ class MagneticControllerNode(Node):
             self._publish_kick(out.kick.peak_voltage, round(out.kick.start_time * 1e9))
         self._u_last = out.u_coil
         self._publish_cmd(out.u_coil, ns)
-        if self.move is not None:
-            self._book(ns * 1e-9, self._cur[1], out)
+        if self.book.move is not None:
+            self._book(ns * 1e-9, out)
 
     def _check_spacing(self, ns: int) -> bool:
         """Book the stamp step from the last answered sample; False: do not control it."""
@@ -306,76 +289,40 @@ class MagneticControllerNode(Node):
         """A fresh controller core (coils off); a running move ends with ``reason``."""
         self.ctrl = self._new_core()
         self._u_last = np.zeros(self.act.n_coils)
-        self._goal_msgs.clear()
-        if self.move is not None and not self.move.done.done():
-            self.move.done.set_result(reason)
-        if self.move is not None and self.move.handle is None:
-            self.move = None   # a topic goal: nobody awaits its result (execute() clears its own)
+        self._move_ended(self.book.restart(reason))   # the waiting topic goals are forgotten
 
     def on_goal_msg(self, msg: MoveGoal) -> None:
-        due = from_msg_time(msg.start_time)
-        if 0 <= due < self._last_ns:
-            self.get_logger().warn(f"goal topic: goal arrived {(self._last_ns - due) * 1e-9:.4f} s "
+        """Queue a topic goal until its start_time (MoveBook.queue_topic_goal)."""
+        late = self.book.queue_topic_goal(from_msg_time(msg.start_time), msg.goal_index,
+                                          msg.kick_voltage, self._last_ns)
+        if late is not None:
+            self.get_logger().warn(f"goal topic: goal arrived {late:.4f} s "
                                    "after its start_time; it starts with the next sample")
-        # waiting goals in order of start_time, at most the topic's depth (the latest due
-        # is dropped): a goal far in the future never holds up an earlier one
-        bisect.insort(self._goal_msgs, msg, key=lambda m: from_msg_time(m.start_time))
-        if len(self._goal_msgs) > GOAL_QUEUE:
-            self._goal_msgs.pop()
-            self.rejected_goals += 1
-            self.last_rejection = f"goal topic: more than {GOAL_QUEUE} goals waiting"
+
     def _start_topic_goal(self, ns: int) -> None:
-        """Start a topic goal whose start_time has come (library trajectories only: no waiting)."""
-        if not self._goal_msgs or from_msg_time(self._goal_msgs[0].start_time) > ns:
+        """Start a topic goal whose start_time has come (library trajectories only: no waiting),
+        or log why it was dropped (MoveBook.start_due)."""
+        due = self.book.start_due(self.ctrl, ns, self.z_hat)
+        if due is None:
             return
-        msg = self._goal_msgs.pop(0)
-        late = ns - from_msg_time(msg.start_time)
-        if late > GOAL_MAX_AGE_S * 1e9:
-            self.rejected_goals += 1
-            self.last_rejection = f"goal topic: due {late * 1e-9:.3f} s ago"
-            self.get_logger().warn(f"goal topic: goal due {late * 1e-9:.3f} s ago, dropped",
+        if due.drop == "late":
+            self.get_logger().warn(f"goal topic: goal {due.reason}, dropped",
                                    throttle_duration_sec=1.0)
-            return
-        why = self._refusal(msg)
-        if why:
-            self.rejected_goals += 1
-            self.last_rejection = why
-            self.get_logger().warn(f"goal topic: {why}, goal dropped", throttle_duration_sec=1.0)
-            return
-        try:
-            start, goal, goal_z = self._endpoints(msg.goal_index)
-            found = self._from_library(start, goal,
-                                       kick_from_goal(msg.kick_voltage, self.act.piezo_U_max))
-            if found is None:
-                raise ValueError(f"no library entry for {start} -> {goal}")
-        except ValueError as exc:
-            self.rejected_goals += 1
-            self.last_rejection = f"goal topic: {exc}"
-            self.get_logger().error(f"goal topic: {exc}", throttle_duration_sec=1.0)
-            return
-        traj, kick = found
-        self.move = Move(goal_z=goal_z, t_start=ns * 1e-9, kick=kick,
-                         t_final=traj.T_f, done=Future(), traj=traj,
-                         t_track=ns * 1e-9 + (self.ctrl.settings.t_kick if kick.is_volts else 0.0))
-        self.ctrl.start(traj, kick)
-        self._publish_plan(traj, kick, self.move.t_track)
-        self.get_logger().info(f"move {start} -> {goal} from the goal topic")
+        elif due.drop == "refused":
+            self.get_logger().warn(f"goal topic: {due.reason}, goal dropped",
+                                   throttle_duration_sec=1.0)
+        elif due.drop:
+            self.get_logger().error(f"goal topic: {due.reason}", throttle_duration_sec=1.0)
+        else:
+            m = due.move
+            self._publish_plan(m.traj, m.kick, m.t_track)
+            self.get_logger().info(f"move {m.start} -> {m.goal} from the goal topic")
 
     def _publish_plan(self, traj, kick: Kick, t_track: float) -> None:
         """The plan this move executes, stamped with the plant time tracking starts (s)."""
         msg = trajectory_to_msg(traj, kick)
         msg.header.stamp = to_msg_time(round(t_track * 1e9))
         self.pub_plan.publish(msg)
-
-    def _from_library(self, start, goal, kick: Kick):
-        """(Trajectory, its Kick) from the library, or None. OPTIMISE_KICK (the goal's "as
-        planned") takes the library's kick."""
-        for (s, g), traj in self.library.items():
-            if _same(s, start) and _same(g, goal):
-                if not kick.is_optimise and kick != traj.kick:
-                    return None  # another kick than the library's: it must be planned
-                return traj, traj.kick
-        return None
 
     def _publish_cmd(self, u, ns: int) -> None:
         cmd = self._cmd_msg   # reused: no allocation per sample
@@ -411,37 +358,16 @@ class MagneticControllerNode(Node):
             self._publish_cmd(self._u_last, self.get_clock().now().nanoseconds)
             self.get_logger().error(f"no sensor data for {age:.3f} s: coils at 0 V")
             self.publish_diagnostics()
-            if self.move is not None and not self.move.done.done():
-                self.move.done.set_result("aborted: sensor data stale")
+            self._move_ended(self.book.end("aborted: sensor data stale"))
 
     # ------------------------------------------------------------ MoveTo action
     def on_goal(self, goal) -> GoalResponse:
         """One goal at a time, planning included; a bad field is refused here (logged, counted)."""
-        why = self._refusal(goal)
+        why = self.book.accept(goal.goal_index, goal.kick_voltage, self.ctrl)
         if why:
-            self.rejected_goals += 1
-            self.last_rejection = why
             self.get_logger().warn(f"MoveTo rejected: {why}", throttle_duration_sec=1.0)
             return GoalResponse.REJECT
-        self._goal_active = True
         return GoalResponse.ACCEPT
-
-    def _refusal(self, goal) -> str:
-        """Why ``goal`` (MoveTo.Goal or MoveGoal) cannot start now, or ''."""
-        if self._goal_active or self.move is not None or self.ctrl.busy:
-            return "a move is running (one goal at a time)"
-        return self._bad_fields(goal.goal_index, goal.kick_voltage)
-
-    def _bad_fields(self, index: int, v: float) -> str:
-        """Why a goal index and kick voltage (V) are out of range, or ''."""
-        n = len(self.stable)
-        if index != MoveTo.Goal.REST and not 0 <= index < n:
-            return f"goal index {index} out of range (REST or 0..{n - 1})"
-        try:
-            kick_from_goal(v, self.act.piezo_U_max)
-        except ValueError as exc:
-            return str(exc)
-        return ""
 
     def on_cancel(self, _goal_handle) -> CancelResponse:
         """Accepted: while planning the goal ends at once; in flight the catch is finished."""
@@ -449,15 +375,13 @@ class MagneticControllerNode(Node):
 
     def resting_label(self, z: float):
         """'rest' or the stable height nearest to ``z``, or None if not at a resting position."""
-        candidates = [("rest", 0.0)] + [(h, h) for h in self.stable]
-        label, h = min(candidates, key=lambda c: abs(c[1] - z))
-        return label if abs(h - z) <= self.p["rest_tolerance_m"] else None
+        return self.book.resting_label(z)
 
     async def execute(self, goal_handle):
         try:
             return await self._execute(goal_handle)
         finally:
-            self._goal_active = False
+            self.book.goal_done()
 
     async def _execute(self, goal_handle):
         req = goal_handle.request
@@ -467,9 +391,9 @@ class MagneticControllerNode(Node):
             # first): the position must be known before the start is judged
             if not await self._wait_for(lambda: self.steps > 0, FIRST_SAMPLE_WAIT_S, goal_handle):
                 raise RuntimeError(f"no sensor sample within {FIRST_SAMPLE_WAIT_S:g} s")
-            start, goal, goal_z = self._endpoints(req.goal_index)
-            kick = kick_from_goal(req.kick_voltage, self.act.piezo_U_max)
-            traj, kick = await self._trajectory(start, goal, kick, goal_handle)
+            prep = self.book.prepare(req.goal_index, req.kick_voltage, self.z_hat)
+            traj, kick = (prep.found if prep.found is not None
+                          else await self._plan(prep, goal_handle))
         except Canceled:
             goal_handle.canceled()
             result.message = "canceled before the move started"
@@ -480,61 +404,42 @@ class MagneticControllerNode(Node):
             result.message = str(exc)
             self.get_logger().error(f"MoveTo failed: {exc}")
             return result
-        t_start = self._last_ns * 1e-9 + self.dt  # the move begins with the next sample
-        self.move = Move(goal_z=goal_z, t_start=t_start, kick=kick,
-                         t_final=traj.T_f, done=Future(), handle=goal_handle, traj=traj,
-                         t_track=t_start + (self.ctrl.settings.t_kick if kick.is_volts else 0.0))
-        self.ctrl.start(traj, kick)
-        self._publish_plan(traj, kick, self.move.t_track)
-        self.get_logger().info(f"move {start} -> {goal}: T_f = {traj.T_f * 1e3:.1f} ms, "
+        self._move_handle, self._move_done = goal_handle, Future()
+        move = self.book.start_action(self.ctrl, prep, traj, kick, self._last_ns * 1e-9)
+        self._publish_plan(traj, kick, move.t_track)
+        self.get_logger().info(f"move {prep.start} -> {prep.goal}: T_f = {traj.T_f * 1e3:.1f} ms, "
                                f"kick {kick_to_field(kick):.1f} V")
-        outcome = await self.move.done
-        move, self.move = self.move, None
-        z_final = move.z_final if math.isfinite(move.z_final) else self.z_hat
-        result.final_position, result.final_error = z_final, z_final - goal_z
-        result.t_final, result.kick_voltage = traj.T_f, kick_to_field(move.kick)
-        t_end = move.t_end if math.isfinite(move.t_end) else self._last_ns * 1e-9
-        result.settle_time, result.end_time = t_end - t_start, t_end
-        result.current_integral, result.max_current = move.i2, move.i_max
-        result.success = outcome == "settled"
-        result.message = outcome
-        if outcome.startswith("canceled"):
+        await self._move_done
+        self._move_handle = self._move_done = None
+        res = self.book.collect(self.z_hat, self._last_ns * 1e-9)
+        result.final_position, result.final_error = res.final_position, res.final_error
+        result.t_final, result.kick_voltage = res.t_final, kick_to_field(res.kick)
+        result.settle_time, result.end_time = res.settle_time, res.end_time
+        result.current_integral, result.max_current = res.current_integral, res.max_current
+        result.success = res.success
+        result.message = res.message
+        if res.canceled:
             goal_handle.canceled()
         else:
             (goal_handle.succeed if result.success else goal_handle.abort)()
         return result
 
-    def _endpoints(self, goal_index: int):
-        here = self.resting_label(self.z_hat if math.isfinite(self.z_hat) else math.nan)
-        if here is None:
-            raise ValueError(f"not at a resting position (z = {self.z_hat * 1e3:.4f} mm)")
-        if goal_index == MoveTo.Goal.REST:
-            goal, goal_z = "rest", 0.0
-        elif 0 <= goal_index < len(self.stable):
-            goal = goal_z = self.stable[goal_index]
-        else:
-            raise ValueError(f"goal index {goal_index} out of range (REST or 0..{len(self.stable) - 1})")
-        if goal == here:
-            raise ValueError("already at the goal")
-        return here, goal, goal_z
-
-    async def _trajectory(self, start, goal, kick: Kick, handle):
-        """(Trajectory, its Kick: none or volts) from the library, else from the planner.
+    async def _plan(self, prep, handle):
+        """(Trajectory, its Kick: none or volts) from the planner, for a goal the library
+        lacks (``prep``: MoveBook.prepare).
 
         Each wait (for the service, for its answer) lasts at most planner_timeout_s and
         ends early on a cancel (:class:`Canceled`)."""
-        found = self._from_library(start, goal, kick)
-        if found is not None:
-            return found
         timeout = self.p["planner_timeout_s"]
         if not await self._wait_for(self.plan_client.service_is_ready, timeout, handle):
-            raise RuntimeError(f"no library entry for {start} -> {goal} and no planner at "
-                               f"{PLAN_SERVICE} within {self.p['planner_timeout_s']:g} s")
-        req = PlanTrajectory.Request(start_index=self._index(start), start_height=math.nan,
-                                     goal_index=self._index(goal), goal_height=math.nan,
-                                     n_sigma=self.p["n_sigma"])
-        if start == "rest":   # a kick starts only from the rest: elsewhere none is asked for
-            kick_to_plan_request(kick, req)
+            raise RuntimeError(f"no library entry for {prep.start} -> {prep.goal} and no planner "
+                               f"at {PLAN_SERVICE} within {self.p['planner_timeout_s']:g} s")
+        plan = self.book.plan_request(prep)
+        req = PlanTrajectory.Request(start_index=plan.start_index, start_height=math.nan,
+                                     goal_index=plan.goal_index, goal_height=math.nan,
+                                     n_sigma=plan.n_sigma)
+        if plan.kick is not None:   # None: no kick asked for (the message's defaults)
+            kick_to_plan_request(plan.kick, req)
         call = self.plan_client.call_async(req)
         try:
             answered = await self._wait_for(call.done, timeout, handle)
@@ -544,8 +449,10 @@ class MagneticControllerNode(Node):
         if not answered:
             raise RuntimeError(f"planner: no answer within {timeout:g} s (planner_timeout_s)")
         res = call.result()
-        if res is None or not res.success:
-            raise RuntimeError(f"planner: {res.status if res else 'no answer'}")
+        why = plan_failure(None if res is None else res.success,
+                           "" if res is None else res.status)
+        if why:
+            raise RuntimeError(why)
         traj = trajectory_from_msg(res.trajectory, {"cost": res.cost})
         return traj, traj.kick
 
@@ -576,36 +483,21 @@ class MagneticControllerNode(Node):
         timer = self.create_timer(0.05, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
         return done
 
-    def _index(self, label) -> int:
-        return MoveTo.Goal.REST if label == "rest" else self.stable.index(label)
+    def _book(self, t: float, out) -> None:
+        """The running move's figures at this sample (MoveBook.step): its feedback, its end."""
+        handle = self._move_handle
+        booked = self.book.step(self.ctrl, t, self._pos[1], self._cur[1], out, self.z_hat,
+                                handle is not None and handle.is_cancel_requested)
+        if booked.feedback is not None:
+            f = booked.feedback
+            handle.publish_feedback(MoveTo.Feedback(mode=f.mode, time=f.time,
+                                                    position=f.position, reference=f.reference))
+        self._move_ended(booked.ended)
 
-    def _book(self, t: float, currents: np.ndarray, out) -> None:
-        """Accumulate the measured figures of the running move; finish it when it ends."""
-        m = self.move
-        m.i2 += float(currents @ currents) * self.dt
-        m.i_max = max(m.i_max, float(np.max(np.abs(currents))))
-        # half a sample of slack: t is ns * 1e-9, so 5 ms of stamps can differ as 4.999999 ms
-        if t - m.last_feedback >= self.p["feedback_period_s"] - 0.5 * self.dt \
-                and m.handle is not None:
-            m.last_feedback = t
-            m.handle.publish_feedback(MoveTo.Feedback(
-                mode=out.mode, time=t - m.t_start, position=float(self._pos[1]),
-                reference=float(m.traj.at(max(t - m.t_track, 0.0))[0][0])))
-        if (m.handle is not None and m.handle.is_cancel_requested and self.ctrl.mode == "settle"
-                and abs(self.z_hat - m.goal_z) <= self.ctrl.settings.settle_pos_tol
-                and not m.done.done()):
-            # canceled in flight: the catch is finished (tracking to the goal, held until the
-            # mass is within settle_pos_tol of it), then the coils go off without the dwell
-            self.ctrl.abort()
-            m.z_final, m.t_end = self.z_hat, t
-            m.done.set_result(f"canceled: caught, coils off at {t - m.t_start:.4f} s")
-            return
-        if not self.ctrl.busy and not m.done.done():
-            m.z_final, m.t_end = self.z_hat, t
-            if m.handle is None:  # a goal from the topic: nobody awaits the result
-                self.move = None
-            m.done.set_result("settled" if self.ctrl.settled else
-                              "settle timeout" if self.ctrl.settle_timed_out else "stopped")
+    def _move_ended(self, outcome: str | None) -> None:
+        """Hand the end of an action move to execute() (nobody awaits a topic move)."""
+        if outcome is not None and self._move_done is not None:
+            self._move_done.set_result(outcome)
 
     # -------------------------------------------------------------- diagnostics
     def publish_diagnostics(self) -> None:
@@ -617,7 +509,8 @@ class MagneticControllerNode(Node):
         values = {"mode": self.ctrl.mode, "steps": str(self.steps),
                   "step_us": f"{self.step_us:.1f}", "z_hat_m": f"{self.z_hat:.7e}",
                   "command_delay_samples": str(self.command_delay),
-                  "rejected_goals": str(self.rejected_goals), "last_rejection": self.last_rejection,
+                  "rejected_goals": str(self.book.rejected_goals),
+                  "last_rejection": self.book.last_rejection,
                   **self.loop.values()}
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -626,12 +519,6 @@ class MagneticControllerNode(Node):
                                            values=[KeyValue(key=k, value=v)
                                                    for k, v in values.items()]))
         self.pub_diag.publish(arr)
-
-
-def _same(a, b) -> bool:
-    if isinstance(a, str) or isinstance(b, str):
-        return a == b
-    return abs(float(a) - float(b)) < 1e-6
 
 
 def _run(node: MagneticControllerNode) -> int:

@@ -137,8 +137,8 @@ def no_commands(monkeypatch):
                     todo.extend(a.choices.values())
         return parser
     monkeypatch.setattr(cli, "build_parser", build)
-    from kickcatch_ros.magnetic import planner
-    monkeypatch.setattr(planner, "build_library", lambda *a, **k: _stub(argparse.Namespace(**k)))
+    from kickcatch_ros.magnetic import library
+    monkeypatch.setattr(library, "build_library", lambda *a, **k: _stub(argparse.Namespace(**k)))
 
 
 def _main(argv, capsys) -> tuple[int, str, str]:

@@ -177,8 +177,9 @@ def test_the_core_takes_a_kick_and_nothing_else(setup1, forces1, ctl):
     """plan, build_library, run_transition and the controller: no older keyword, no None/V."""
     from kickcatch_ros.magnetic import planner as pl
     from kickcatch_ros.magnetic.closed_loop import run_transition
+    from kickcatch_ros.magnetic.library import build_library
 
-    for fn in (pl.plan, pl.build_library, run_transition):
+    for fn in (pl.plan, build_library, run_transition):
         assert "kick_voltage" not in inspect.signature(fn).parameters, fn.__name__
     with pytest.raises(TypeError, match="kick_voltage"):
         pl.plan(setup1, forces1, "rest", 2.5e-3, kick_voltage=20.0)
@@ -186,7 +187,7 @@ def test_the_core_takes_a_kick_and_nothing_else(setup1, forces1, ctl):
         with pytest.raises(TypeError, match="kick must be a Kick"):
             pl.plan(setup1, forces1, "rest", 2.5e-3, kick=other)
         with pytest.raises(TypeError, match="kick must be a Kick"):
-            pl.build_library("setup1", "unused.npz", kick=other, act=setup1, forces=forces1)
+            build_library("setup1", "unused.npz", kick=other, act=setup1, forces=forces1)
         with pytest.raises(TypeError, match="kick must be a Kick"):
             ctl.start(_traj({}), other)
 

@@ -10,6 +10,7 @@ import pytest
 from kickcatch_ros.magnetic import planner as pl
 from kickcatch_ros.magnetic.flatness import flat_currents
 from kickcatch_ros.magnetic.kick import OPTIMISE_KICK, Kick
+from kickcatch_ros.magnetic.library import build_library, load_library
 from kickcatch_ros.magnetic.model import ModelParams, equilibrium_state, rest_state
 from kickcatch_ros.magnetic.trajectory import Trajectory
 
@@ -194,10 +195,10 @@ def test_warm_start_from_previous_solution(model, up):
 def test_library_round_trip(model, tmp_path):
     act, forces = model
     path = tmp_path / "lib.npz"
-    built = pl.build_library("setup1", path, n_sigma=2, progress=False, kick=Kick.volts(30.0),
-                             act=act, forces=forces, **FAST)
+    built = build_library("setup1", path, n_sigma=2, progress=False, kick=Kick.volts(30.0),
+                          act=act, forces=forces, **FAST)
     assert all(r.success for r in built.values()), {k: r.status for k, r in built.items()}
-    lib = pl.load_library(path)
+    lib = load_library(path)
     levels = ["rest", Z1, Z2]
     assert set(lib) == {(a, b) for a in levels for b in levels if a != b}
     for key, tr in lib.items():

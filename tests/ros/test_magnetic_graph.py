@@ -29,7 +29,8 @@ from kickcatch_ros.magnetic.controller import ControllerSettings, MagneticContro
 from kickcatch_ros.magnetic.equilibria import find_equilibria  # noqa: E402
 from kickcatch_ros.magnetic.kick import NO_KICK  # noqa: E402
 from kickcatch_ros.magnetic.plant import MagneticPlant, PlantSettings  # noqa: E402
-from kickcatch_ros.magnetic.planner import PlanResult, save_library  # noqa: E402
+from kickcatch_ros.magnetic.library import save_library  # noqa: E402
+from kickcatch_ros.magnetic.planner import PlanResult  # noqa: E402
 from kickcatch_ros.contract import MAGNETIC as TOPICS  # noqa: E402
 from kickcatch_ros.ros.qos import STREAM as QOS  # noqa: E402
 from kickcatch_ros.settings import PARAMS_DIR, load_params  # noqa: E402

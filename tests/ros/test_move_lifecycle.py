@@ -30,7 +30,8 @@ from kickcatch_ros.contract import MAGNETIC as TOPICS
 from kickcatch_ros.launch import Graph, node_args
 from kickcatch_ros.magnetic.equilibria import find_equilibria
 from kickcatch_ros.magnetic.kick import NO_KICK
-from kickcatch_ros.magnetic.planner import PlanResult, save_library
+from kickcatch_ros.magnetic.library import save_library
+from kickcatch_ros.magnetic.planner import PlanResult
 
 pytestmark = pytest.mark.ros
 # the timeout under test (the default, 120 s, would make the test wait two minutes)

@@ -24,7 +24,8 @@ from kickcatch_ros.bag import Bag  # noqa: E402
 from kickcatch_ros.launch import Graph  # noqa: E402
 from kickcatch_ros.magnetic.equilibria import find_equilibria  # noqa: E402
 from kickcatch_ros.magnetic.kick import NO_KICK  # noqa: E402
-from kickcatch_ros.magnetic.planner import PlanResult, save_library  # noqa: E402
+from kickcatch_ros.magnetic.library import save_library  # noqa: E402
+from kickcatch_ros.magnetic.planner import PlanResult  # noqa: E402
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time  # noqa: E402
 from kickcatch_ros.ros.controller_node import GOAL_QOS  # noqa: E402
 
