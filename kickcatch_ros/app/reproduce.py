@@ -24,19 +24,7 @@ Profiles: the default ("full") uses each command's defaults, which are the paper
 settings where the paper gives them (about 6 min on two cores, 3.5 of them the sigma
 sweep); ``--quick`` uses small grids, few voltages and one planner start (about 3 min).
 
-Adding an experiment: append an :class:`Experiment` to :data:`EXPERIMENTS` (its
-``kickcatch`` subcommand words, options for both profiles, and ``optional`` with a
-reason if the command may not exist yet: it is then skipped and listed as skipped),
-and its claims to :data:`CLAIMS`; a claim's ``measure`` turns the experiment's JSON
-result into a :class:`Measured`, its ``rule`` judges the value. For example::
-
-    Experiment("sphere-extra", "sphere", "Fig. 99", ("experiment", "sphere-extra"),
-               quick=("--goals", "2"), optional="not written yet")
-    Claim("sphere-setpoint", "sphere", "Fig. 13", "the set point is reached within 0.5°",
-          lambda r: Measured(r["final_error_deg"], f"{r['final_error_deg']:.2f}°"),
-          at_most(0.5, "°"), why="README '...': the reason, if it differs")
-
-(``--goals`` and ``final_error_deg`` stand for whatever that command offers.)
+Adding an experiment or a claim: :mod:`kickcatch_ros.app.claims` says how.
 """
 # This docstring is the help of ``kickcatch reproduce``. The registry it names (EXPERIMENTS,
 # CLAIMS, Experiment, Claim, Measured, the rules and the extractors) is

@@ -344,7 +344,7 @@ def main(args=None) -> int:
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
-    node = None
+    node = ex = None
     try:
         node = Recorder()
         ex = EventsExecutor() if node.p["executor"] == "events" else SingleThreadedExecutor()
@@ -357,6 +357,12 @@ def main(args=None) -> int:
         if node is None:
             return 2
     finally:
+        if ex is not None:
+            # the executor lets go of the node's entities before they are destroyed: a
+            # recorder that had resubscribed once died of SIGSEGV on SIGINT here (1 in a full
+            # suite; rclpy's EventsExecutor and destroyed entities, ros2/rclpy#1644)
+            ex.remove_node(node)
+            ex.shutdown()
         if node is not None:
             summary = node.close()
             print(json.dumps(summary), flush=True)

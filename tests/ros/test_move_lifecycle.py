@@ -143,12 +143,25 @@ def reset_to(op, index):
 def test_cancel_in_flight_finishes_the_catch_then_coils_off(graph):
     g, op, stable = graph
     op.feedback.clear()
-    handle = op.send(1)
+    box = {}
+
+    def on_feedback(msg):
+        """The cancel goes out from the first kick/track feedback, in the spinning thread:
+        a lock-step move is over in ~0.1 s of wall time, too soon for a poll of this test."""
+        op.feedback.append(msg)
+        if "handle" in box and "cancel" not in box and msg.feedback.mode in ("kick", "track"):
+            box["cancel"] = box["handle"].cancel_goal_async()
+    fut = op.spin.call(op.client.send_goal_async,
+                       MoveTo.Goal(goal_index=1, kick_voltage=math.nan),
+                       feedback_callback=on_feedback)
+    assert wait_until(fut.done, 30.0)
+    handle = box["handle"] = fut.result()
     assert handle.accepted
-    assert wait_until(lambda: any(f.feedback.mode in ("kick", "track") for f in op.feedback), 60.0)
-    cancel = op.spin.call(handle.cancel_goal_async)
+    assert wait_until(lambda: "cancel" in box, 60.0), [f.feedback.mode for f in op.feedback]
+    cancel = box["cancel"]
     res = result_of(op, handle, 60.0)
-    assert cancel.done() and len(cancel.result().goals_canceling) == 1
+    assert wait_until(cancel.done, 10.0) and len(cancel.result().goals_canceling) == 1, \
+        (cancel.result(), res.result.message)
     assert res.status == GoalStatus.STATUS_CANCELED, res.result.message
     assert res.result.message.startswith("canceled: caught"), res.result.message
     # caught at the goal, not dropped: the mass rests in the upper well with the coils off

@@ -7,6 +7,7 @@ magnetic_controller (with a one-entry library) in their own processes, an rclpy 
 """
 import os
 import signal
+from contextlib import contextmanager
 
 import pytest
 
@@ -21,14 +22,11 @@ from kickcatch_ros.launch import Graph, node_args
 pytestmark = pytest.mark.ros
 
 
-def test_a_restarted_realtime_plant_is_followed_and_the_next_move_succeeds(
-        tmp_path_factory, setup1, forces1):
-    """Real time at the defaults (as `kickcatch launch` starts them): the plant dies
-    (SIGKILL) and a new one starts; its stamps are wall time, so they jump ahead by the
-    downtime instead of going back. The controller reports stale data (coils off), then
-    restarts its core from the new plant's first sample (`resyncs`) instead of predicting
-    over seconds of missed samples, and the next move succeeds."""
-    lib, stable = library_0_to_1(tmp_path_factory, setup1, forces1)
+@contextmanager
+def realtime_graph(lib):
+    """plant_simulator (real time, at the 2.5 mm well) and magnetic_controller (library
+    ``lib``) as `kickcatch launch` starts them, and an Operator spinning; yields
+    (graph, operator, the plant's arguments) once the controller answers samples."""
     env = dict(os.environ)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -47,6 +45,23 @@ def test_a_restarted_realtime_plant_is_followed_and_the_next_move_succeeds(
         assert op.client.wait_for_server(timeout_sec=60.0)
         assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > 2000, 120.0), \
             [n.lines[-5:] for n in g.nodes]
+        yield g, op, plant_args
+    finally:
+        if op is not None and op.spin is not None:
+            op.spin.stop()
+        g.stop()
+        ctx.shutdown()
+
+
+def test_a_restarted_realtime_plant_is_followed_and_the_next_move_succeeds(
+        tmp_path_factory, setup1, forces1):
+    """Real time at the defaults (as `kickcatch launch` starts them): the plant dies
+    (SIGKILL) and a new one starts; its stamps are wall time, so they jump ahead by the
+    downtime instead of going back. The controller reports stale data (coils off), then
+    restarts its core from the new plant's first sample (`resyncs`) instead of predicting
+    over seconds of missed samples, and the next move succeeds."""
+    lib, stable = library_0_to_1(tmp_path_factory, setup1, forces1)
+    with realtime_graph(lib) as (g, op, plant_args):
         before = int(op.loop_values().get("resyncs", 0))
         os.killpg(node(g, "plant").proc.pid, signal.SIGKILL)
         node(g, "plant").proc.wait(10)
@@ -79,11 +94,6 @@ def test_a_restarted_realtime_plant_is_followed_and_the_next_move_succeeds(
         assert res.status == GoalStatus.STATUS_SUCCEEDED, reasons
         assert abs(res.result.final_position - stable[1]) < 20e-6
         print("real-time restart: attempts aborted by natural stalls:", reasons)
-    finally:
-        if op is not None and op.spin is not None:
-            op.spin.stop()
-        g.stop()
-        ctx.shutdown()
 
 
 def watchdog_trips(op) -> int:
@@ -95,27 +105,10 @@ def watchdog_trips(op) -> int:
 def test_killing_the_realtime_controller_mid_move_leaves_the_watchdog_to_zero_the_coils(
         tmp_path_factory, setup1, forces1):
     """Real time at the defaults: SIGKILL the controller while it drives the coils. The
-    plant applies nothing stale, its watchdog (cmd_timeout_s, wall time) sets 0 V with an
+    plant applies nothing stale, its watchdog (cmd_timeout_s, wall time) sets 0 V with a
     trip on /diagnostics, the currents decay and the plant keeps publishing at 0 V."""
     lib, _ = library_0_to_1(tmp_path_factory, setup1, forces1)
-    env = dict(os.environ)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    g = Graph(env, echo=False)
-    op = None
-    try:
-        g.start("plant", "plant_simulator", node_args(
-            "magnetic", "plant_simulator.yaml", env,
-            overrides=["clock_mode:=realtime", "initial_state:=equilibrium0"]))
-        g.start("controller", "magnetic_controller", node_args(
-            "magnetic", "magnetic_controller.yaml", env, overrides=[f"library_file:={lib}"]))
-        op = Operator(ctx)
-        ex = EventsExecutor(context=ctx)
-        ex.add_node(op.node)
-        op.spin = Spinner(ex)
-        assert op.client.wait_for_server(timeout_sec=60.0)
-        assert wait_until(lambda: int(op.loop_values().get("steps", 0)) > 1000, 120.0)
-
+    with realtime_graph(lib) as (g, op, _):
         def driven():
             return op.truth and max(map(abs, op.truth[-1].coil_voltage)) > 0.5
         # a move drives the coils; an attempt may abort only for a natural stall of this
@@ -137,8 +130,3 @@ def test_killing_the_realtime_controller_mid_move_leaves_the_watchdog_to_zero_th
         assert wait_until(lambda: len(op.truth) > n0 + 100, 10.0)   # the plant runs on, safely
         assert all(list(m.coil_voltage) == [0.0, 0.0] for m in op.truth[n0:])
         assert node(g, "plant").proc.poll() is None
-    finally:
-        if op is not None and op.spin is not None:
-            op.spin.stop()
-        g.stop()
-        ctx.shutdown()

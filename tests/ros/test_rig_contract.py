@@ -337,6 +337,7 @@ def test_the_rig_offers_the_contract(rig_name, ros_context, tmp_path):
                 assert max(n for n, w in enumerate(writes) if any(w[2:])) == last_on
         finally:
             spin.stop()
+            client.node.destroy_node()   # else it stays in the DDS graph of later tests
         codes = graph.stop()
     print(f"\n{rig_name}: " + ", ".join(f"{k} {v:.3f}" for k, v in figures.items()))
     assert codes[rig_name] == 0, proc.lines[-10:]          # SIGINT: a clean exit
