@@ -55,7 +55,8 @@ def in_process() -> dict:
 
 def through_dds() -> dict:
     with tempfile.TemporaryDirectory() as out:
-        proc = subprocess.run([sys.prefix + "/bin/kickcatch", "demo", "--json", "--out", out],
+        proc = subprocess.run([sys.prefix + "/bin/kickcatch", "demo", "--open-loop", "--json",
+                               "--out", out],
                               capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
         raise SystemExit(f"demo failed: {proc.stdout[-2000:]}{proc.stderr[-2000:]}")
