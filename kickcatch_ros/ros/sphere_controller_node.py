@@ -43,6 +43,7 @@ from std_srvs.srv import Trigger
 
 from kickcatch_ros.ros import params as rosparams
 from kickcatch_ros.ros.convert import from_msg_time, to_msg_time
+from kickcatch_ros import contract
 from kickcatch_ros.contract import DIAGNOSTICS
 from kickcatch_ros.contract import SPHERE as TOPICS
 from kickcatch_ros.ros.qos import sensor_subscription
@@ -73,6 +74,10 @@ SPECS = (
               "(empty: the directory of state_file; both empty: only state_file)", default=""),
     ParamSpec("wait_for_reference", "bool", "hold every answer until a sphere/reference message "
               "arrived (lock-step: plant time waits too)", default=False),
+    # the rig owns the rate (contract.SPHERE_RATE_HZ by default); set this only for a rig run
+    # at another rate: missing samples and stamps off this grid are counted and reported
+    ParamSpec("sample_rate_hz", "float", "Hz, the rig's sample rate", 100.0, 20000.0,
+              default=contract.SPHERE_RATE_HZ),
     ParamSpec("diagnostics_period_s", "float", "s wall between /diagnostics", 0.01, 60.0,
               default=0.1),
     ParamSpec("executor", "str", "rclpy executor", choices=("events", "default"),
@@ -131,6 +136,9 @@ class SphereControllerNode(Node):
         self._have_reference = False
         self._held = None                 # the sample that came before the reference
         self.rejected_references = 0
+        self.dt_ns = round(1e9 / self.p["sample_rate_hz"])
+        self.missed_samples = 0           # samples the stamps say never arrived
+        self.off_grid = 0                 # stamp steps that are no multiple of the sample
         self.refused_samples = 0          # measurements the kick loop refused
         self.refused_requests = 0         # service requests refused (mode, save)
         self.step_us = 0.0
@@ -187,6 +195,8 @@ class SphereControllerNode(Node):
         if ns == self._last_ns:          # the plant offered the same sample again
             self._answer(msg.header.stamp)
             return
+        if self._last_ns is not None:
+            self._check_spacing(ns)
         self._last_ns, self._last_wall = ns, time.monotonic()
         if self._stale:
             self._stale = False
@@ -221,6 +231,21 @@ class SphereControllerNode(Node):
             prog.header.stamp = msg.header.stamp
             self.pub_program.publish(prog)
         self._answer(msg.header.stamp)
+
+    def _check_spacing(self, ns: int) -> None:
+        """Count the samples missing since the last stamp, and steps off the sample grid
+        (a rig at another rate than ``sample_rate_hz``); decisions go on in plant time."""
+        gap = contract.sample_gap(self._last_ns, ns, self.dt_ns)
+        if gap < 0:
+            return                       # backwards: a restarted plant (the kick loop's case)
+        if abs((ns - self._last_ns) - (gap + 1) * self.dt_ns) > self.dt_ns // 100:
+            self.off_grid += 1
+            self.get_logger().error(
+                f"normal stamps {(ns - self._last_ns) * 1e-6:.4f} ms apart, not a multiple of "
+                f"{self.dt_ns * 1e-6:.4f} ms: check sample_rate_hz (the rig's rate)",
+                throttle_duration_sec=1.0)
+        else:
+            self.missed_samples += gap
 
     def _answer(self, stamp) -> None:
         if self.p["answer_samples"]:
@@ -315,6 +340,7 @@ class SphereControllerNode(Node):
                   "rejected_references": str(self.rejected_references),
                   "refused_samples": str(self.refused_samples),
                   "refused_requests": str(self.refused_requests),
+                  "missed_samples": str(self.missed_samples), "off_grid": str(self.off_grid),
                   "step_us": f"{self.step_us:.1f}",
                   "sigma_deg": " ".join(f"{math.degrees(s):.2f}" for s in self.ctrl.sigma)}
         if r is not None:

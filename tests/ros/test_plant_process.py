@@ -115,14 +115,18 @@ def test_realtime_plant_at_the_defaults_keeps_wall_time_and_obeys_commands(ros_c
             assert wait_until(lambda: zeroed(), 10.0), (
                 len(resp.truth), from_msg_time(resp.truth[-1].header.stamp) - last_sent
                 if resp.truth else None, timing(resp))
+            assert wait_until(lambda: from_msg_time(resp.truth[-1].header.stamp)
+                              > last_sent + 50e6, 10.0)      # samples well past the bound
         finally:
             spin.stop()
         assert finite(resp.pos, "position") and finite(resp.cur, "current")
-    # the first ground-truth sample with the coils at 0 V after the silence began: within
-    # cmd_timeout_s, plus the command delay (3 samples), the oldest accepted age and a sample
-    zero = next(from_msg_time(m.header.stamp) for m in resp.truth
-                if from_msg_time(m.header.stamp) > last_sent - 6e6 and max(m.coil_voltage) == 0.0)
-    assert zero - last_sent <= (0.010 + 0.005 + (3 + 1) * 0.0005) * 1e9
+    # after the silence began, no ground-truth sample stamped later than cmd_timeout_s plus
+    # the command delay (3 samples), the oldest accepted age and a sample shows the coils on
+    # (a stalled plant may skip publications, so the first one seen at 0 V can come later;
+    # how soon the watchdog acts is measured in bench/bench_watchdog.py)
+    bound = last_sent + (0.010 + 0.005 + (3 + 1) * 0.0005) * 1e9
+    late = [m for m in resp.truth if from_msg_time(m.header.stamp) > bound]
+    assert late and all(max(map(abs, m.coil_voltage)) == 0.0 for m in late)
     # the stamps step by one sample period (2 kHz) or a whole number of them (overruns)
     steps = np.diff([from_msg_time(m.header.stamp) for m in resp.pos])
     assert np.all(steps % 500_000 == 0) and np.all(steps > 0)

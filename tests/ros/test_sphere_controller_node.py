@@ -482,6 +482,22 @@ def test_stale_measurements_stop_the_kicks_and_report_error(context):
             p2 = from_msg_time(probe.programs[1].start_time)
             assert p2 >= resume * 1_000_000 + hold_ns      # without the interrupt: p1 + 78 ms
             assert p2 > p1 + (60 + 18) * 1_000_000
+
+            # the stamp spacing, against the contract's 1 kHz: 3 samples missing are counted,
+            # then a step of 1.5 ms is off the grid (a rig at another rate)
+            def loop_values():
+                st = probe.statuses()
+                return {kv.key: kv.value for kv in st[-1].values} if st else {}
+            assert loop_values()["missed_samples"] == "0" and loop_values()["off_grid"] == "0"
+            sample(k + 3)
+            k += 4
+            assert wait_until(lambda: loop_values()["missed_samples"] == "3", 10.0)
+            msg = Vector3Stamped(vector=Vector3(x=0.0, y=0.0, z=1.0))
+            msg.header.stamp = to_msg_time(k * 1_000_000 + 500_000)
+            probe.normal_pub.publish(msg)
+            assert wait_until(lambda: loop_values()["off_grid"] == "1", 10.0)
+            assert wait_until(lambda: has_line(ctl, "not a multiple of 1.0000 ms"), 10.0)
+            assert loop_values()["missed_samples"] == "3"
             assert ctl.proc.poll() is None
     finally:
         probe.close()
