@@ -304,14 +304,25 @@ def test_fuzzing_every_input_crashes_nothing_publishes_no_nan_and_counts_every_r
             assert all(finite([t.position, t.velocity, t.piezo_voltage, *t.current,
                                *t.coil_voltage]) for t in fz.seen["truth"])
             assert all(0.0 <= t.piezo_voltage <= 100.0 for t in fz.seen["truth"])
-            # and the graph still works: a planned move from the lower well to the rest
-            assert settle_in_well(fz, spin, 0)
-            fut = spin.call(fz.action.send_goal_async, MoveTo.Goal(goal_index=MoveTo.Goal.REST,
-                                                                   kick_voltage=math.nan))
-            assert wait_until(fut.done, 30.0) and fut.result().accepted
-            res = spin.call(fut.result().get_result_async)
-            assert wait_until(res.done, 180.0)
-            assert res.result().status == GoalStatus.STATUS_SUCCEEDED, res.result().result.message
+            # and the graph still works: a planned move from the lower well to the rest. An
+            # attempt may abort only for a natural stall of this 2-core machine over the
+            # controller's stale_timeout_s (issue 10; the clean-clone CI met one): then the
+            # plant is reset and it tries again
+            reasons = []
+            for _ in range(3):
+                assert settle_in_well(fz, spin, 0)
+                fut = spin.call(fz.action.send_goal_async,
+                                MoveTo.Goal(goal_index=MoveTo.Goal.REST, kick_voltage=math.nan))
+                assert wait_until(fut.done, 30.0) and fut.result().accepted
+                res = spin.call(fut.result().get_result_async)
+                assert wait_until(res.done, 180.0)
+                message = res.result().result.message
+                if res.result().status == GoalStatus.STATUS_SUCCEEDED:
+                    break
+                assert "stale" in message or "gap" in message, message
+                reasons.append(message)
+            assert res.result().status == GoalStatus.STATUS_SUCCEEDED, reasons
+            print("fuzzed graph: moves aborted by natural stalls:", reasons)
             os.killpg(rec.proc.pid, signal.SIGINT)
             assert rec.proc.wait(60) == 0, rec.lines[-10:]
             summary = json.loads(next(ln for ln in reversed(rec.lines) if ln.startswith("{")))
