@@ -138,6 +138,13 @@ class BagWriter:
         return topic.channel
 
     # ------------------------------------------------------------- writing
+    def _check_size(self) -> None:
+        """Split before the next message once the open split's file reached ``max_bytes``
+        (bytes reach the file when a chunk ends: full, or flushed)."""
+        if self.max_bytes and self._split is not None and \
+                self._split.sink.tell() >= self.max_bytes:
+            self._split_due = True
+
     def write(self, topic: Topic, data: bytes, log_time_ns: int) -> None:
         """Write one serialized message of ``topic`` recorded at ``log_time_ns``."""
         sp = self._split
@@ -155,13 +162,14 @@ class BagWriter:
             sp.start_ns = log_time_ns
         sp.start_ns = min(sp.start_ns, log_time_ns)
         sp.end_ns = max(sp.end_ns, log_time_ns)
-        if self.max_bytes and sp.sink.tell() >= self.max_bytes:
-            self._split_due = True
+        self._check_size()
 
     def flush(self) -> None:
-        """End the current chunk now, so it survives a crash."""
+        """End the current chunk now, so it survives a crash. A flushed chunk counts
+        towards the size limit too: without this check a split grew by a chunk past it."""
         if self._split is not None:
             self._split.mcap.flush()
+            self._check_size()
 
     def _next_split(self) -> _Split:
         if self._split is not None:

@@ -212,3 +212,17 @@ def test_resubscribe_reason_latches_only_while_nothing_was_received():
     assert qos.resubscribe_reason(qos.request_for(latched, 10), latched, 0) is None
     best = [qos.profile(reliability="best_effort")]
     assert qos.resubscribe_reason(volatile, best, received=5) == "best effort"
+
+
+def test_a_flushed_chunk_that_reaches_the_size_limit_ends_the_split(tmp_path):
+    """The recorder flushes partial chunks on a timer; a split whose file reached max_bytes
+    by a flush ends before the next message, not a whole chunk later."""
+    w, _ = write_bag(tmp_path / "s", n=50, max_bytes=4096, chunk_size=1 << 20,
+                     compression="none")
+    split = w._split
+    w.flush()
+    assert split.sink.tell() >= 4096
+    topic = next(iter(w.topics.values()))
+    w.write(topic, encode(w.registry, POS, 50, position=0.0), 50 * DT)
+    assert w._split is not split          # the next message opened the next split
+    w.close()
